@@ -1,0 +1,4 @@
+//! The offline commands of the `tbac` binary, as functions over readers and
+//! writers: the binary only parses arguments and opens files.
+
+pub mod step;
