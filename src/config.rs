@@ -51,21 +51,21 @@ struct ControllerFile {
 #[derive(Debug, thiserror::Error)]
 pub enum ConfigError {
     /// The file could not be read.
-    #[error("cannot read {}: {source}", path.display())]
+    #[error("cannot read {}: {error}", path.display())]
     Read {
         /// The file.
         path: PathBuf,
         /// What the OS said.
-        source: std::io::Error,
+        error: std::io::Error,
     },
     /// The file is not TOML of the expected shape (syntax, types, unknown or
     /// missing keys); the message gives line and column.
-    #[error("{}: {source}", path.display())]
+    #[error("{}: {error}", path.display())]
     Parse {
         /// The file.
         path: PathBuf,
         /// The parser's report, with the position.
-        source: toml::de::Error,
+        error: toml::de::Error,
     },
     /// The file parsed but its values break rules; every problem is listed.
     #[error("{}: invalid configuration:\n  {}", path.display(), problems.join("\n  "))]
@@ -115,13 +115,13 @@ impl RawController {
 /// Reads the `[controller]` table of `path` and validates it. `variant`,
 /// when given, replaces the file's `controller.variant` before validation.
 pub fn load_controller(path: &Path, variant: Option<&str>) -> Result<Gains, ConfigError> {
-    let text = std::fs::read_to_string(path).map_err(|source| ConfigError::Read {
+    let text = std::fs::read_to_string(path).map_err(|error| ConfigError::Read {
         path: path.to_owned(),
-        source,
+        error,
     })?;
-    let mut raw = parse_controller(&text).map_err(|source| ConfigError::Parse {
+    let mut raw = parse_controller(&text).map_err(|error| ConfigError::Parse {
         path: path.to_owned(),
-        source,
+        error,
     })?;
     if let Some(v) = variant {
         v.clone_into(&mut raw.variant);

@@ -1,8 +1,8 @@
 //! `tbac`: offline tools for the torque-bounded admittance controller.
 
-use anyhow::Context;
 use clap::{Parser, Subcommand};
 use std::path::PathBuf;
+use std::process::ExitCode;
 
 #[derive(Parser)]
 #[command(version, about = "Offline tools for the torque-bounded admittance controller")]
@@ -25,13 +25,23 @@ enum Command {
     },
 }
 
-fn main() -> anyhow::Result<()> {
-    match Cli::parse().command {
+fn run(cli: Cli) -> anyhow::Result<()> {
+    match cli.command {
         Command::Step { config, variant } => {
             let gains = tbac::config::load_controller(&config, variant.as_deref())?;
-            tbac::tools::step::run(&gains, std::io::stdin().lock(), std::io::stdout().lock())
-                .context("tbac step")?;
+            tbac::tools::step::run(&gains, std::io::stdin().lock(), std::io::stdout().lock())?;
         }
     }
     Ok(())
+}
+
+fn main() -> ExitCode {
+    match run(Cli::parse()) {
+        Ok(()) => ExitCode::SUCCESS,
+        Err(e) => {
+            // The errors say what and where; a backtrace would only bury it.
+            eprintln!("tbac: {e:#}");
+            ExitCode::FAILURE
+        }
+    }
 }

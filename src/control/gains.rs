@@ -139,7 +139,6 @@ struct Derived {
     k_hat: f64,
     a_hat: f64,
     m_over_t: f64,
-    m_over_t2: f64,
 }
 
 impl Derived {
@@ -147,16 +146,14 @@ impl Derived {
         let t = p.period_s;
         let proxy_den = p.proxy_inertia + p.proxy_damping * t;
         let k_hat = p.kp + p.kd / t + p.ki * t;
-        let m_over_t2 = p.inertia_ff / (t * t);
         Derived {
             proxy_den,
             u_keep: p.proxy_inertia / proxy_den,
             u_gain: t / proxy_den,
             v_x: t * p.proxy_friction / proxy_den,
             k_hat,
-            a_hat: k_hat + m_over_t2,
+            a_hat: k_hat + p.inertia_ff / (t * t),
             m_over_t: p.inertia_ff / t,
-            m_over_t2,
         }
     }
 }
@@ -176,9 +173,8 @@ pub struct Gains {
     pub(super) kp: f64,
     pub(super) kd: f64,
     pub(super) ki: f64,
-    /// M/T [kg m²/s] and M/T² [kg m²/s²].
+    /// M/T [kg m²/s].
     pub(super) m_over_t: f64,
-    pub(super) m_over_t2: f64,
     /// (30): u_x* = u_keep · u_x(k−1) + u_gain · (f + f_d), with
     /// u_keep = M_x/(M_x + B_x T) and u_gain = T/(M_x + B_x T).
     pub(super) u_keep: f64,
@@ -190,7 +186,11 @@ pub struct Gains {
     /// and cPB (37e, 37f, 37h), K̂ for the C variants (64b, 64c, 64e).
     pub(super) loop_gain: f64,
     pub(super) inv_loop_gain: f64,
-    k_hat: f64,
+    /// 1/(loop_gain T) [rad/(Nm s)]: how far saturation slows the proxy.
+    pub(super) inv_loop_gain_t: f64,
+    pub(super) k_hat: f64,
+    /// K̂ T [Nm s/rad].
+    pub(super) k_hat_t: f64,
     /// 𝓕 = [torque_min, torque_max] [Nm].
     pub(super) torque_min: f64,
     pub(super) torque_max: f64,
@@ -230,7 +230,6 @@ impl Gains {
             kd: p.kd,
             ki: p.ki,
             m_over_t: d.m_over_t,
-            m_over_t2: d.m_over_t2,
             u_keep: d.u_keep,
             u_gain: d.u_gain,
             v_x: if variant.has_proxy_friction() {
@@ -240,7 +239,9 @@ impl Gains {
             },
             loop_gain,
             inv_loop_gain: 1.0 / loop_gain,
+            inv_loop_gain_t: 1.0 / (loop_gain * p.period_s),
             k_hat: d.k_hat,
+            k_hat_t: d.k_hat * p.period_s,
             torque_min: p.torque_min,
             torque_max: p.torque_max,
         }

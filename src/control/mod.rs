@@ -82,6 +82,19 @@ pub enum StepError {
     },
 }
 
+impl Input {
+    /// The error naming the first non-finite field. Kept out of line: the
+    /// step's hot path only tests that all three are finite.
+    #[cold]
+    fn non_finite(self) -> StepError {
+        let (name, value) = [("q_s", self.q_s), ("f", self.f), ("f_d", self.f_d)]
+            .into_iter()
+            .find(|(_, v)| !v.is_finite())
+            .unwrap_or(("q_s", self.q_s));
+        StepError::NonFiniteInput { name, value }
+    }
+}
+
 impl State {
     /// The state at rest at `q_s` [rad]: q_x = q_s, u_x = 0, a = 0 and the
     /// previous measurement q_s. Starting here gives τ* = 0 for a robot at
@@ -133,70 +146,75 @@ impl State {
     /// Refuses non-finite inputs, and any step whose result would not be
     /// finite, with an error; `self` is a copy, so a refused step leaves the
     /// caller's state as it was.
+    #[inline(always)]
     pub fn step(self, gains: &Gains, input: Input) -> Result<(State, Diagnostics), StepError> {
-        for (name, value) in [("q_s", input.q_s), ("f", input.f), ("f_d", input.f_d)] {
-            if !value.is_finite() {
-                return Err(StepError::NonFiniteInput { name, value });
-            }
+        if !(input.q_s.is_finite() && input.f.is_finite() && input.f_d.is_finite()) {
+            return Err(input.non_finite());
         }
         let g = gains;
         let Input { q_s, f, f_d } = input;
         let prev = self;
 
         // (37a), or (52)/(65a) with Modification A: the pre-saturation proxy
-        // velocity u_x*(k). Without A, V_x = 0 and dzn is the identity.
-        let u_star = dzn(g.u_keep * prev.u_x + g.u_gain * (f + f_d), g.v_x);
+        // velocity u_x*(k). Without A the dead zone is empty (V_x = 0) and
+        // is skipped.
+        let u_free = g.u_keep * prev.u_x + g.u_gain * (f + f_d);
+        let u_star = if g.variant.has_proxy_friction() {
+            dzn(u_free, g.v_x)
+        } else {
+            u_free
+        };
+        // (37b): where the proxy would go if nothing saturated.
+        let q_x_star = prev.q_x + g.t * u_star;
+        // The acceleration feed-forward M (u_x* − u_x(k−1))/T, projected onto
+        // 𝓕 by Modification C (64a).
+        let ff = g.m_over_t * (u_star - prev.u_x);
+        let ff = if g.variant.has_presaturation_feedforward() {
+            proj(ff, g.torque_min, g.torque_max)
+        } else {
+            ff
+        };
+        // (37c)
+        let phi_b = g.kd * (prev.q_x - prev.q_s_prev) * g.inv_t - g.ki * prev.a;
+        // (37d–f) and (64a–c) with q_s* substituted: the unbounded torque is
+        // τ* = K̂ (q_x* − q_s) − φ_b + ff. For cO this is (38b) evaluated on
+        // the free proxy, so one expression serves the whole family. q_x* is
+        // expanded so that u_x* enters late: the terms known from step k−1
+        // are summed while u_x* is still being computed.
+        let held = g.k_hat * (prev.q_x - q_s) - phi_b;
+        let tau_star = held + g.k_hat_t * u_star + ff;
+        // (37g)
+        let tau = proj(tau_star, g.torque_min, g.torque_max);
+        let saturated = tau != tau_star;
 
-        let (next, tau_star, tau) = if g.variant.is_bounded() {
-            // (37b), (37c): the proxy's free motion and the PID's history.
-            let q_x_star = prev.q_x + g.t * u_star;
-            let phi_b = g.kd * (prev.q_x - prev.q_s_prev) * g.inv_t - g.ki * prev.a;
-            // (37d), or (64a) with Modification C: the feed-forward term.
-            let phi_a = if g.variant.has_presaturation_feedforward() {
-                proj(g.m_over_t * (u_star - prev.u_x), g.torque_min, g.torque_max)
-            } else {
-                g.m_over_t2 * (q_s - prev.q_x - g.t * prev.u_x)
-            };
-            // (37e–h) / (64b–e): the algebraic loop solved in closed form.
-            let q_s_star = q_s + (phi_b - phi_a) * g.inv_loop_gain;
-            let tau_star = g.loop_gain * (q_x_star - q_s_star);
-            let tau = proj(tau_star, g.torque_min, g.torque_max);
-            let q_x = q_s_star + tau * g.inv_loop_gain;
-            // (37i), or (54)/(65i) with Modification B: saturation may only
-            // take kinetic energy out of the proxy, never put it in.
-            let u_post = (q_x - prev.q_x) * g.inv_t;
+        let (q_x, u_x) = if saturated && g.variant.is_bounded() {
+            // (37h)/(64e) as q_x = q_x* − (τ* − τ)/loop_gain: the normal cone
+            // pulls the proxy back exactly as far as keeps τ in 𝓕 (the term
+            // λ of (39)–(40)). Then (37i), u_x = (q_x − q_x(k−1))/T, which is
+            // u_x* − (τ* − τ)/(loop_gain T); written so, neither suffers the
+            // cancellation of subtracting nearby positions.
+            let lambda = tau_star - tau;
+            let u_post = u_star - lambda * g.inv_loop_gain_t;
             let u_x = if g.variant.has_dissipative_velocity() {
+                // (54)/(65i), Modification B: saturation may only take
+                // kinetic energy out of the proxy, never put it in.
                 proj(u_post, u_star.min(0.0), u_star.max(0.0))
             } else {
                 u_post
             };
-            // (37j)
-            let a = prev.a + g.t * (q_x - q_s);
-            let next = State {
-                q_x,
-                u_x,
-                a,
-                q_s_prev: q_s,
-            };
-            (next, tau_star, tau)
+            (q_x_star - lambda * g.inv_loop_gain, u_x)
         } else {
-            // cO: (38) with the ordinary saturated PID (49). The proxy moves
-            // as if the torque were never bounded.
-            let u_x = u_star;
-            let q_x = prev.q_x + g.t * u_x;
-            let a = prev.a + g.t * (q_x - q_s);
-            let tau_star = g.m_over_t * (u_x - prev.u_x)
-                + g.kp * (q_x - q_s)
-                + g.kd * (g.t * u_x - (q_s - prev.q_s_prev)) * g.inv_t
-                + g.ki * a;
-            let tau = proj(tau_star, g.torque_min, g.torque_max);
-            let next = State {
-                q_x,
-                u_x,
-                a,
-                q_s_prev: q_s,
-            };
-            (next, tau_star, tau)
+            // τ* ∈ 𝓕 (then (37) is (38) and q_x = q_x*, u_x = u_x*), or cO,
+            // whose proxy ignores saturation: it is (15a) integrated as is.
+            (q_x_star, u_star)
+        };
+        // (37j)
+        let a = prev.a + g.t * (q_x - q_s);
+        let next = State {
+            q_x,
+            u_x,
+            a,
+            q_s_prev: q_s,
         };
 
         // τ* may be ±∞ with τ still finite; only what is committed or sent
@@ -207,7 +225,7 @@ impl State {
         let diag = Diagnostics {
             tau,
             tau_star,
-            saturated: tau != tau_star,
+            saturated,
             q_x: next.q_x,
             u_x: next.u_x,
             a: next.a,
