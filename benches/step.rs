@@ -1,11 +1,24 @@
 //! Cost of one controller step, per variant, against the cO baseline.
 //!
-//! Every variant steps over the same 2000-sample input trace, recorded from a
-//! closed loop (a 3.2 kg m² joint pushed on the sensor, then on the link)
-//! so that saturated and free steps are mixed as on a robot. Criterion
-//! measures each; the summary printed at the end gives ns per step and the
-//! ratio to cO from this same run, since absolute times drift on shared
-//! machines.
+//! Each variant steps over the 2000 inputs it saw in a closed loop (a
+//! 3.2 kg m² joint guided by a hand on the sensor, then pushed on the link
+//! hard enough to saturate), so saturated and free steps are mixed as on a
+//! robot and the state goes through exactly what it went through in the
+//! loop. Two measurements of the same replay:
+//!
+//! - `step_latency`: each step's q_s carries a data dependency on the
+//!   previous step's τ (an exact zero, τ·0, added to it), so a step cannot
+//!   start before the previous torque exists. This is the daemon's case: it
+//!   sends τ(k), then waits for q_s(k+1). The figure to read.
+//! - `step_throughput`: the plain replay; the CPU may overlap consecutive
+//!   steps wherever the state allows. This flatters the variants whose
+//!   proxy does not depend on τ (cO above all) and never happens on a robot.
+//!
+//! The summary printed at the end gives ns per step and the ratio to cO of
+//! the same run, since absolute times drift on shared machines.
+
+// Printing the summary is what this program is for.
+#![allow(clippy::print_stdout)]
 
 use criterion::{BenchmarkId, Criterion, Throughput};
 use std::hint::black_box;
@@ -13,71 +26,95 @@ use std::path::PathBuf;
 use tbac::config::parse_controller;
 use tbac::control::{Gains, Input, State, Variant};
 
-const GROUP: &str = "step";
+const STEPS: usize = 2000;
+const MODES: [&str; 2] = ["latency", "throughput"];
 
 fn paper() -> Gains {
-    parse_controller(include_str!("../config/paper.toml"))
-        .and_then(|raw| Ok(raw.validate()))
-        .ok()
-        .and_then(Result::ok)
-        .unwrap_or_else(|| unreachable!("config/paper.toml is valid"))
+    match parse_controller(include_str!("../config/paper.toml")).map(|raw| raw.validate()) {
+        Ok(Ok(g)) => g,
+        _ => unreachable!("config/paper.toml is valid"),
+    }
 }
 
-/// Inputs recorded from cP in closed loop with the plant (16): a push on
-/// the sensor (free motion), a push on the link (saturation), rest.
+/// The inputs `g` sees in closed loop with the plant (16), M_r = 3.2 kg m²
+/// and B_r = 2 Nm s/rad: a hand on the sensor (0.3 Nm, free motion), a
+/// push of 20 Nm on the link (saturation), then rest. Also the fraction of
+/// saturated steps.
 fn trace(g: &Gains) -> (Vec<Input>, f64) {
     let (m_r, b_r) = (3.2, 2.0);
     let (mut q, mut v) = (0.0, 0.0);
     let mut s = State::at_rest(q).unwrap_or_else(|| unreachable!());
-    let mut inputs = Vec::with_capacity(2000);
+    let mut inputs = Vec::with_capacity(STEPS);
     let mut saturated = 0;
-    for k in 0..2000 {
-        let f = if (100..600).contains(&k) { 2.0 } else { 0.0 };
-        let f_e = if (900..1400).contains(&k) { -20.0 } else { 0.0 };
-        let i = Input { q_s: q, f, f_d: 0.0 };
-        let Ok((n, d)) = s.step(g, i) else { unreachable!("the trace is finite") };
+    for k in 0..STEPS {
+        let hand = std::f64::consts::PI * k.saturating_sub(100) as f64 / 600.0;
+        let f = if (100..700).contains(&k) {
+            0.3 * hand.sin()
+        } else {
+            0.0
+        };
+        let f_e = if (900..1300).contains(&k) { -20.0 } else { 0.0 };
+        let i = Input {
+            q_s: q,
+            f,
+            f_d: 0.0,
+        };
+        let Ok((n, d)) = s.step(g, i) else {
+            unreachable!("the trace is finite")
+        };
         s = n;
         saturated += usize::from(d.saturated);
         inputs.push(i);
         v += g.period_s() * (d.tau + f + f_e - b_r * v) / m_r;
         q += g.period_s() * v;
     }
-    let fraction = saturated as f64 / inputs.len() as f64;
-    (inputs, fraction)
+    (inputs, saturated as f64 / STEPS as f64)
 }
 
-fn run_trace(g: &Gains, inputs: &[Input]) -> f64 {
+/// Steps `g` over `inputs`; with `serial`, each q_s waits for the previous τ.
+fn replay(g: &Gains, inputs: &[Input], serial: bool) -> f64 {
     let mut s = State::at_rest(inputs[0].q_s).unwrap_or_else(|| unreachable!());
-    let mut sum = 0.0;
+    let mut tau = 0.0;
     for &i in inputs {
-        if let Ok((n, d)) = s.step(g, black_box(i)) {
+        let mut i = black_box(i);
+        if serial {
+            // τ is finite, so τ·0 is ±0 and q_s is unchanged; the compiler
+            // cannot know that, so the dependency stays.
+            i.q_s += tau * 0.0;
+        }
+        if let Ok((n, d)) = s.step(g, i) {
             s = n;
-            sum += d.tau;
+            tau = d.tau;
         }
     }
-    sum
+    tau
 }
 
-fn bench(c: &mut Criterion, base: &Gains, inputs: &[Input]) {
-    let mut group = c.benchmark_group(GROUP);
-    group.throughput(Throughput::Elements(inputs.len() as u64));
-    for v in Variant::ALL {
-        let g = base.with_variant(v);
-        group.bench_with_input(BenchmarkId::from_parameter(v), inputs, |b, inputs| {
-            b.iter(|| run_trace(black_box(&g), inputs));
-        });
+fn bench(c: &mut Criterion, runs: &[(Gains, Vec<Input>, f64)]) {
+    for mode in MODES {
+        let mut group = c.benchmark_group(format!("step_{mode}"));
+        group.throughput(Throughput::Elements(STEPS as u64));
+        for (g, inputs, _) in runs {
+            group.bench_with_input(
+                BenchmarkId::from_parameter(g.variant()),
+                inputs,
+                |b, inputs| {
+                    b.iter(|| replay(black_box(g), inputs, mode == "latency"));
+                },
+            );
+        }
+        group.finish();
     }
-    group.finish();
 }
 
 /// Mean time of one iteration [ns] from criterion's saved estimates.
-fn mean_ns(variant: Variant) -> Option<f64> {
+fn mean_ns(mode: &str, variant: Variant) -> Option<f64> {
     let target = std::env::var_os("CARGO_TARGET_DIR")
         .map(PathBuf::from)
         .unwrap_or_else(|| PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("target"));
     let path = target
         .join("criterion")
-        .join(GROUP)
+        .join(format!("step_{mode}"))
         .join(variant.name())
         .join("new/estimates.json");
     let json: serde_json::Value = serde_json::from_slice(&std::fs::read(path).ok()?).ok()?;
@@ -86,24 +123,44 @@ fn mean_ns(variant: Variant) -> Option<f64> {
 
 fn main() {
     let base = paper();
-    let (inputs, saturated) = trace(&base);
+    let runs: Vec<_> = Variant::ALL
+        .into_iter()
+        .map(|v| {
+            let g = base.with_variant(v);
+            let (inputs, saturated) = trace(&g);
+            (g, inputs, saturated)
+        })
+        .collect();
     let mut c = Criterion::default().configure_from_args();
-    bench(&mut c, &base, &inputs);
+    bench(&mut c, &runs);
     c.final_summary();
 
-    let Some(baseline) = mean_ns(Variant::CO) else {
+    if mean_ns(MODES[0], Variant::CO).is_none() {
         return; // `--test` or a filtered run: nothing to summarise.
-    };
-    let n = inputs.len() as f64;
+    }
+    println!("\nstep cost over its own {STEPS}-step closed-loop trajectory, this run:");
     println!(
-        "\nstep cost on a {}-sample trace, {:.0}% of steps saturated (cP), this run:",
-        inputs.len(),
-        saturated * 100.0
+        "{:<8}{:>10}{:>18}{:>18}",
+        "variant", "saturated", "latency ns (xcO)", "thrpt ns (xcO)"
     );
-    println!("{:<7} {:>10} {:>8}", "variant", "ns/step", "vs cO");
-    for v in Variant::ALL {
-        if let Some(ns) = mean_ns(v) {
-            println!("{:<7} {:>10.2} {:>7.2}x", v.name(), ns / n, ns / baseline);
-        }
+    let base: Vec<f64> = MODES
+        .iter()
+        .map(|m| mean_ns(m, Variant::CO).unwrap_or(f64::NAN))
+        .collect();
+    for (g, _, saturated) in &runs {
+        let v = g.variant();
+        let ns: Vec<f64> = MODES
+            .iter()
+            .map(|m| mean_ns(m, v).unwrap_or(f64::NAN))
+            .collect();
+        println!(
+            "{:<8}{:>9.0}%{:>11.2} ({:.2}){:>11.2} ({:.2})",
+            v.name(),
+            saturated * 100.0,
+            ns[0] / STEPS as f64,
+            ns[0] / base[0],
+            ns[1] / STEPS as f64,
+            ns[1] / base[1],
+        );
     }
 }

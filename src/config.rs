@@ -102,7 +102,11 @@ impl RawController {
         if let Err(e) = &variant {
             problems.push(format!("controller.variant = {:?}: {e}", self.variant));
         }
-        problems.extend(self.params().violations().map(|e| format!("controller.{e}")));
+        problems.extend(
+            self.params()
+                .violations()
+                .map(|e| format!("controller.{e}")),
+        );
         match variant {
             Ok(v) if problems.is_empty() => {
                 Gains::new(v, self.params()).map_err(|e| vec![format!("controller.{e}")])

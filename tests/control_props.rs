@@ -2,6 +2,9 @@
 //! that hold for every gain and every input, checked against references
 //! written here straight from the equations, independently of `src/control`.
 
+// Helpers outside #[test] functions unwrap too: a failed unwrap is a failed test.
+#![allow(clippy::unwrap_used)]
+
 use proptest::prelude::*;
 use proptest::test_runner::RngSeed;
 use tbac::control::{GainParams, Gains, Input, State, Variant};
@@ -23,11 +26,26 @@ fn gains_params() -> impl Strategy<Value = GainParams> {
         0.0..20.0f64,
     )
         .prop_map(
-            |(period_s, kp, kd, ki, inertia_ff, proxy_inertia, proxy_damping, proxy_friction, lo, hi)| {
+            |(
+                period_s,
+                kp,
+                kd,
+                ki,
+                inertia_ff,
+                proxy_inertia,
+                proxy_damping,
+                proxy_friction,
+                lo,
+                hi,
+            )| {
                 GainParams {
                     period_s,
                     // K^ > 0 is a validation rule; keep K away from 0 when B = L = 0.
-                    kp: if kd == 0.0 && ki == 0.0 { kp.max(10.0) } else { kp },
+                    kp: if kd == 0.0 && ki == 0.0 {
+                        kp.max(10.0)
+                    } else {
+                        kp
+                    },
                     kd,
                     ki,
                     inertia_ff,
@@ -56,7 +74,16 @@ fn trace() -> impl Strategy<Value = Trace> {
     (
         (0.5..5.0f64, 0.0..5.0f64),
         -3.0..3.0f64,
-        prop::collection::vec((-10.0..10.0f64, -3.0..3.0f64, -40.0..40.0f64, 0..12u8, 1..60usize), 2..12),
+        prop::collection::vec(
+            (
+                -10.0..10.0f64,
+                -3.0..3.0f64,
+                -40.0..40.0f64,
+                0..12u8,
+                1..60usize,
+            ),
+            2..12,
+        ),
     )
         .prop_map(|(plant, q0, segments)| {
             let (mut f, mut f_d, mut f_e) = (0.0, 0.0, 0.0);
@@ -79,7 +106,8 @@ fn trace() -> impl Strategy<Value = Trace> {
 /// for `v_x = T F_x/(M_x + B_x T)`. Returns (τ, q_x, u_x, a).
 fn conventional(p: &GainParams, v_x: f64, s: &State, i: Input) -> (f64, f64, f64, f64) {
     let t = p.period_s;
-    let free = (p.proxy_inertia * s.u_x() + t * (i.f + i.f_d)) / (p.proxy_inertia + p.proxy_damping * t);
+    let free =
+        (p.proxy_inertia * s.u_x() + t * (i.f + i.f_d)) / (p.proxy_inertia + p.proxy_damping * t);
     let u = if free > v_x {
         free - v_x
     } else if free < -v_x {
@@ -100,6 +128,55 @@ fn v_x(p: &GainParams) -> f64 {
     p.period_s * p.proxy_friction / (p.proxy_inertia + p.proxy_damping * p.period_s)
 }
 
+/// One step of `variant` transcribed line by line from the paper: (37),
+/// with (37a) replaced by (52) for A, (37i) by (54) for B and (37d–h) by
+/// (64) for C, i.e. (65); cO is (38) with τ projected as in (49). Returns
+/// (τ*, τ, q_x, u_x, a).
+fn literal(variant: Variant, p: &GainParams, s: &State, i: Input) -> (f64, f64, f64, f64, f64) {
+    let proj = |x: f64, lo: f64, hi: f64| x.max(lo).min(hi);
+    let t = p.period_s;
+    let (m, mx, bx) = (p.inertia_ff, p.proxy_inertia, p.proxy_damping);
+    let (f_lo, f_hi) = (p.torque_min, p.torque_max);
+    let k_hat = p.kp + p.kd / t + p.ki * t;
+    let (q_prev, u_prev, a_prev, qs_prev) = (s.q_x(), s.u_x(), s.a(), s.q_s_prev());
+    if !variant.is_bounded() {
+        let (tau_star, q_x, u_x, a) = conventional(p, 0.0, s, i);
+        return (tau_star, proj(tau_star, f_lo, f_hi), q_x, u_x, a);
+    }
+    // (37a) / (52)
+    let mut u_star = (mx * u_prev + t * (i.f + i.f_d)) / (mx + bx * t);
+    if variant.has_proxy_friction() {
+        let v = t * p.proxy_friction / (mx + bx * t);
+        u_star -= proj(u_star, -v, v);
+    }
+    // (37b), (37c)
+    let q_x_star = q_prev + t * u_star;
+    let phi_b = p.kd * (q_prev - qs_prev) / t - p.ki * a_prev;
+    // (37d–h) / (64a–e)
+    let (tau_star, tau, q_x) = if variant.has_presaturation_feedforward() {
+        let phi_a = proj(m * (u_star - u_prev) / t, f_lo, f_hi);
+        let q_s_star = i.q_s + (phi_b - phi_a) / k_hat;
+        let tau_star = k_hat * (q_x_star - q_s_star);
+        let tau = proj(tau_star, f_lo, f_hi);
+        (tau_star, tau, q_s_star + tau / k_hat)
+    } else {
+        let a_hat = k_hat + m / (t * t);
+        let phi_a = m * (i.q_s - q_prev - t * u_prev) / (t * t);
+        let q_s_star = i.q_s + (phi_b - phi_a) / a_hat;
+        let tau_star = a_hat * (q_x_star - q_s_star);
+        let tau = proj(tau_star, f_lo, f_hi);
+        (tau_star, tau, q_s_star + tau / a_hat)
+    };
+    // (37i) / (54)
+    let mut u_x = (q_x - q_prev) / t;
+    if variant.has_dissipative_velocity() {
+        u_x = proj(u_x, u_star.min(0.0), u_star.max(0.0));
+    }
+    // (37j)
+    let a = a_prev + t * (q_x - i.q_s);
+    (tau_star, tau, q_x, u_x, a)
+}
+
 /// The pre-saturation proxy velocity u_x* (37a / 52).
 fn u_star(p: &GainParams, friction: bool, s: &State, i: Input) -> f64 {
     let (_, _, u, _) = conventional(p, if friction { v_x(p) } else { 0.0 }, s, i);
@@ -111,10 +188,19 @@ fn close(x: f64, y: f64, scale: f64) -> bool {
     (x - y).abs() <= 1e-9 * (scale + x.abs() + y.abs()) + 1e-12
 }
 
-/// Round-off scale of τ: the loop gain times the positions it multiplies.
+/// Round-off scale of positions [rad]: with `close`, about 1e-15 of them.
+fn pos_scale(s: &State, i: Input) -> f64 {
+    1e-6 * (s.q_x().abs() + i.q_s.abs() + 1.0)
+}
+
+/// Round-off scale of velocities [rad/s]: a position's round-off over T.
+fn vel_scale(g: &Gains, s: &State, i: Input) -> f64 {
+    pos_scale(s, i) / g.period_s()
+}
+
+/// Round-off scale of τ [Nm]: the loop gain times a position's round-off.
 fn tau_scale(g: &Gains, s: &State, i: Input) -> f64 {
-    let k = g.loop_gain() + g.k_hat();
-    1e-3 * k * (s.q_x().abs() + i.q_s.abs() + 1.0)
+    (g.loop_gain() + g.k_hat()) * pos_scale(s, i)
 }
 
 /// Runs `g` in closed loop with the plant (16), M_r q̈ = τ + f + f_e − B_r q̇,
@@ -152,6 +238,27 @@ proptest! {
         ..ProptestConfig::default()
     })]
 
+    /// Every variant agrees with the paper's algorithm transcribed line by
+    /// line, step after step along a closed-loop run, to round-off. (The
+    /// step is written differently, so that the free proxy update stays
+    /// exact and the saturated one avoids cancellation; this proves the
+    /// rewriting changed nothing but rounding.)
+    #[test]
+    fn every_variant_is_the_papers_algorithm(p in gains_params(), tr in trace()) {
+        for variant in Variant::ALL {
+            let g = Gains::new(variant, p).unwrap();
+            run(&g, &tr, |g, s, i, n, d| {
+                let (tau_star, tau, q_x, u_x, a) = literal(variant, &p, s, i);
+                let scale = tau_scale(g, s, i);
+                assert!(close(d.tau_star, tau_star, scale), "{variant} tau* {} vs {tau_star}", d.tau_star);
+                assert!(close(d.tau, tau, scale), "{variant} tau {} vs {tau}", d.tau);
+                assert!(close(n.q_x(), q_x, pos_scale(s, i)), "{variant} q_x {} vs {q_x}", n.q_x());
+                assert!(close(n.u_x(), u_x, vel_scale(g, s, i)), "{variant} u_x {} vs {u_x}", n.u_x());
+                assert!(close(n.a(), a, pos_scale(s, i)), "{variant} a {} vs {a}", n.a());
+            });
+        }
+    }
+
     /// Where τ* ∈ 𝓕, cP is exactly (38) and cPA is exactly (66).
     #[test]
     fn unsaturated_cp_is_the_conventional_controller(p in gains_params(), tr in trace()) {
@@ -162,9 +269,9 @@ proptest! {
                     let (tau, q_x, u_x, a) = conventional(&p, vx, s, i);
                     let scale = tau_scale(g, s, i);
                     assert!(close(d.tau, tau, scale), "{variant} tau {} vs {tau}", d.tau);
-                    assert!(close(n.q_x(), q_x, 1.0), "{variant} q_x {} vs {q_x}", n.q_x());
-                    assert!(close(n.u_x(), u_x, 1.0 / p.period_s), "{variant} u_x {} vs {u_x}", n.u_x());
-                    assert!(close(n.a(), a, 1.0), "{variant} a {} vs {a}", n.a());
+                    assert!(close(n.q_x(), q_x, pos_scale(s, i)), "{variant} q_x {} vs {q_x}", n.q_x());
+                    assert!(close(n.u_x(), u_x, vel_scale(g, s, i)), "{variant} u_x {} vs {u_x}", n.u_x());
+                    assert!(close(n.a(), a, pos_scale(s, i)), "{variant} a {} vs {a}", n.a());
                 }
             });
         }
@@ -187,9 +294,9 @@ proptest! {
                     let (tau, q_x, u_x, a) = conventional(&p, vx, s, i);
                     let scale = tau_scale(g, s, i);
                     assert!(close(d.tau, tau, scale), "{variant} tau {} vs {tau}", d.tau);
-                    assert!(close(n.q_x(), q_x, 1.0));
-                    assert!(close(n.u_x(), u_x, 1.0 / p.period_s));
-                    assert!(close(n.a(), a, 1.0));
+                    assert!(close(n.q_x(), q_x, pos_scale(s, i)));
+                    assert!(close(n.u_x(), u_x, vel_scale(g, s, i)));
+                    assert!(close(n.a(), a, pos_scale(s, i)));
                 }
             });
         }
@@ -204,7 +311,9 @@ proptest! {
             let clipped = tau.clamp(p.torque_min, p.torque_max);
             assert!(close(d.tau_star, tau, tau_scale(g, s, i)));
             assert!(close(d.tau, clipped, tau_scale(g, s, i)));
-            assert!(close(n.q_x(), q_x, 1.0) && close(n.u_x(), u_x, 1.0) && close(n.a(), a, 1.0));
+            assert!(close(n.q_x(), q_x, pos_scale(s, i)));
+            assert!(close(n.u_x(), u_x, vel_scale(g, s, i)));
+            assert!(close(n.a(), a, pos_scale(s, i)));
         });
     }
 
@@ -295,14 +404,12 @@ proptest! {
             let g = Gains::new(variant, p).unwrap();
             let mut s = State::at_rest(0.0).unwrap();
             for &(q_s, f, f_d) in &inputs {
-                match s.step(&g, Input { q_s, f, f_d }) {
-                    Ok((n, d)) => {
-                        assert!(d.tau >= p.torque_min && d.tau <= p.torque_max);
-                        assert!(n.q_x().is_finite() && n.u_x().is_finite() && n.a().is_finite());
-                        assert!(!d.tau_star.is_nan());
-                        s = n;
-                    }
-                    Err(_) => {}
+                // A refusal is fine; an accepted step must be sound.
+                if let Ok((n, d)) = s.step(&g, Input { q_s, f, f_d }) {
+                    assert!(d.tau >= p.torque_min && d.tau <= p.torque_max);
+                    assert!(n.q_x().is_finite() && n.u_x().is_finite() && n.a().is_finite());
+                    assert!(!d.tau_star.is_nan());
+                    s = n;
                 }
             }
         }

@@ -5,6 +5,9 @@
 //! The inputs are prescribed smooth functions of time (open loop), chosen so
 //! that τ saturates at both ends of an asymmetric 𝓕 and is free in between.
 
+// Helpers outside #[test] functions unwrap too: a failed unwrap is a failed test.
+#![allow(clippy::unwrap_used)]
+
 use tbac::control::{GainParams, Gains, Input, State, Variant};
 
 const DURATION_S: f64 = 2.0;
@@ -28,7 +31,11 @@ fn params(period_s: f64) -> GainParams {
 fn q_s(t: f64) -> (f64, f64, f64) {
     let w = 2.0 * std::f64::consts::PI * 0.7;
     let a = 0.05;
-    (a * (1.0 - (w * t).cos()), a * w * (w * t).sin(), a * w * w * (w * t).cos())
+    (
+        a * (1.0 - (w * t).cos()),
+        a * w * (w * t).sin(),
+        a * w * w * (w * t).cos(),
+    )
 }
 
 /// (f(t), f_d(t)) [Nm]: the force that makes the free proxy follow q_s
@@ -68,7 +75,8 @@ fn reference(every: f64) -> Vec<f64> {
     let steps = (DURATION_S / h).round() as usize;
     for n in 0..steps {
         let t = n as f64 * h;
-        let add = |y: [f64; 3], k: [f64; 3], c: f64| [y[0] + c * k[0], y[1] + c * k[1], y[2] + c * k[2]];
+        let add =
+            |y: [f64; 3], k: [f64; 3], c: f64| [y[0] + c * k[0], y[1] + c * k[1], y[2] + c * k[2]];
         let k1 = ode(&p, t, y);
         let k2 = ode(&p, t + h / 2.0, add(y, k1, h / 2.0));
         let k3 = ode(&p, t + h / 2.0, add(y, k2, h / 2.0));
@@ -94,7 +102,16 @@ fn error(period_s: f64, every: f64, reference: &[f64]) -> (f64, f64) {
     for k in 1..=steps {
         let t = k as f64 * period_s;
         let (f, f_d) = force(t);
-        let (n, d) = s.step(&g, Input { q_s: q_s(t).0, f, f_d }).unwrap();
+        let (n, d) = s
+            .step(
+                &g,
+                Input {
+                    q_s: q_s(t).0,
+                    f,
+                    f_d,
+                },
+            )
+            .unwrap();
         s = n;
         saturated += usize::from(d.saturated);
         if k % per == 0 {
@@ -109,9 +126,15 @@ fn cp_converges_to_the_ode_linearly_in_t() {
     let every = 0.004;
     let reference = reference(every);
     let periods = [0.004, 0.002, 0.001, 0.0005];
-    let results: Vec<(f64, f64)> = periods.iter().map(|&t| error(t, every, &reference)).collect();
+    let results: Vec<(f64, f64)> = periods
+        .iter()
+        .map(|&t| error(t, every, &reference))
+        .collect();
     for (t, (e, sat)) in periods.iter().zip(&results) {
-        eprintln!("T = {t} s: max |q_x - q_x,ode| = {e:.3e} rad, saturated {:.0}% of steps", sat * 100.0);
+        eprintln!(
+            "T = {t} s: max |q_x - q_x,ode| = {e:.3e} rad, saturated {:.0}% of steps",
+            sat * 100.0
+        );
     }
     // The run mixes saturated and free motion.
     for &(_, sat) in &results {
@@ -120,7 +143,10 @@ fn cp_converges_to_the_ode_linearly_in_t() {
     // Halving T roughly halves the error: first order.
     for w in results.windows(2) {
         let ratio = w[0].0 / w[1].0;
-        assert!((1.6..2.6).contains(&ratio), "error ratio {ratio} when halving T");
+        assert!(
+            (1.6..2.6).contains(&ratio),
+            "error ratio {ratio} when halving T"
+        );
     }
     assert!(results[3].0 < 1e-3, "error at T = 0.5 ms: {}", results[3].0);
 }

@@ -1,5 +1,8 @@
 //! `tbac step` as a user runs it: a process, a config file, CSV on stdin.
 
+// Helpers outside #[test] functions unwrap too: a failed unwrap is a failed test.
+#![allow(clippy::unwrap_used)]
+
 use std::io::Write;
 use std::process::{Command, Output, Stdio};
 use tbac::config::parse_controller;
@@ -19,7 +22,8 @@ fn tbac_step(config: &str, variant: Option<&str>, stdin: &str) -> Output {
         .stderr(Stdio::piped())
         .spawn()
         .unwrap();
-    child.stdin.take().unwrap().write_all(stdin.as_bytes()).unwrap();
+    // A run refused before it reads stdin closes the pipe: not an error here.
+    let _ = child.stdin.take().unwrap().write_all(stdin.as_bytes());
     child.wait_with_output().unwrap()
 }
 
@@ -36,7 +40,11 @@ fn trace() -> (String, Vec<Input>) {
     for k in 0..400 {
         let t = f64::from(k) * 1e-3;
         let q_s = 0.1 + 0.02 * (7.0 * t).sin();
-        let f = if (100..200).contains(&k) { 30.0 } else { 0.5 * (3.0 * t).cos() };
+        let f = if (100..200).contains(&k) {
+            30.0
+        } else {
+            0.5 * (3.0 * t).cos()
+        };
         let f_d = if k > 300 { -1.0 / 3.0 } else { 0.0 };
         csv.push_str(&format!("{q_s},{f},{f_d}\n"));
         inputs.push(Input { q_s, f, f_d });
@@ -53,7 +61,11 @@ fn output_matches_the_library_bit_for_bit_for_every_variant() {
         .unwrap();
     for v in Variant::ALL {
         let out = tbac_step(PAPER, Some(v.name()), &csv);
-        assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+        assert!(
+            out.status.success(),
+            "{}",
+            String::from_utf8_lossy(&out.stderr)
+        );
         let text = String::from_utf8(out.stdout).unwrap();
         let mut lines = text.lines();
         assert_eq!(lines.next(), Some("tau,qx,ux,a"));
@@ -104,7 +116,11 @@ fn bad_config_is_refused_by_key() {
     let err = String::from_utf8(out.stderr).unwrap();
     assert!(err.contains("kdd"), "{err}");
 
-    let invalid = config_file(&paper.replace("period_s = 0.001", "period_s = -0.001").replace("torque_min = -7.5", "torque_min = 1.0"));
+    let invalid = config_file(
+        &paper
+            .replace("period_s = 0.001", "period_s = -0.001")
+            .replace("torque_min = -7.5", "torque_min = 1.0"),
+    );
     let out = tbac_step(invalid.path().to_str().unwrap(), None, "qs,f,fd\n0,0,0\n");
     assert!(!out.status.success());
     let err = String::from_utf8(out.stderr).unwrap();
@@ -113,15 +129,25 @@ fn bad_config_is_refused_by_key() {
 
     let out = tbac_step("/nonexistent/tbac.toml", None, "");
     assert!(!out.status.success());
-    assert!(String::from_utf8(out.stderr).unwrap().contains("/nonexistent/tbac.toml"));
+    assert!(
+        String::from_utf8(out.stderr)
+            .unwrap()
+            .contains("/nonexistent/tbac.toml")
+    );
 }
 
 #[test]
 fn a_larger_file_with_other_tables_is_accepted() {
     let paper = std::fs::read_to_string(PAPER).unwrap();
-    let daemon = config_file(&format!("{paper}\n[bus]\ninterface = \"can0\"\n\n[safety]\nhard_torque_max = 9.0\n"));
+    let daemon = config_file(&format!(
+        "{paper}\n[bus]\ninterface = \"can0\"\n\n[safety]\nhard_torque_max = 9.0\n"
+    ));
     let out = tbac_step(daemon.path().to_str().unwrap(), None, "qs,f,fd\n0,0,0\n");
-    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
 }
 
 #[test]
@@ -130,7 +156,10 @@ fn a_bad_row_fails_the_run_with_its_line_and_no_output() {
     csv.push_str("0.1,inf,0\n");
     let out = tbac_step(PAPER, None, &csv);
     assert!(!out.status.success());
-    assert!(out.stdout.is_empty(), "partial output must not be passed off");
+    assert!(
+        out.stdout.is_empty(),
+        "partial output must not be passed off"
+    );
     let err = String::from_utf8(out.stderr).unwrap();
     assert!(err.contains("line 402: f = inf is not finite"), "{err}");
 }

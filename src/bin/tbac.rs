@@ -5,7 +5,10 @@ use std::path::PathBuf;
 use std::process::ExitCode;
 
 #[derive(Parser)]
-#[command(version, about = "Offline tools for the torque-bounded admittance controller")]
+#[command(
+    version,
+    about = "Offline tools for the torque-bounded admittance controller"
+)]
 struct Cli {
     #[command(subcommand)]
     command: Command,

@@ -166,12 +166,10 @@ impl Derived {
 pub struct Gains {
     pub(super) variant: Variant,
     params: GainParams,
-    /// T [s] and 1/T [1/s].
+    /// T [s].
     pub(super) t: f64,
-    pub(super) inv_t: f64,
-    /// K, B, L as given.
-    pub(super) kp: f64,
-    pub(super) kd: f64,
+    /// B/T [Nm/rad] and L [Nm/(rad s)], for φ_b (37c).
+    pub(super) kd_over_t: f64,
     pub(super) ki: f64,
     /// M/T [kg m²/s].
     pub(super) m_over_t: f64,
@@ -182,15 +180,13 @@ pub struct Gains {
     /// Half-width of 𝓥_x (53) [rad/s]; 0 for variants without Modification A,
     /// which makes dzn the identity.
     pub(super) v_x: f64,
-    /// The gain of the algebraic loop and its inverse: K̂ + M/T² for cP, cPA
-    /// and cPB (37e, 37f, 37h), K̂ for the C variants (64b, 64c, 64e).
-    pub(super) loop_gain: f64,
-    pub(super) inv_loop_gain: f64,
-    /// 1/(loop_gain T) [rad/(Nm s)]: how far saturation slows the proxy.
+    /// The gain G of the algebraic loop: K̂ + M/T² for cO, cP, cPA and cPB
+    /// (37e, 37f, 37h), K̂ for the C variants (64b, 64c, 64e) [Nm/rad].
+    loop_gain: f64,
+    /// G T [Nm s/rad], the torque per proxy velocity, and its inverse.
+    pub(super) loop_gain_t: f64,
     pub(super) inv_loop_gain_t: f64,
     pub(super) k_hat: f64,
-    /// K̂ T [Nm s/rad].
-    pub(super) k_hat_t: f64,
     /// 𝓕 = [torque_min, torque_max] [Nm].
     pub(super) torque_min: f64,
     pub(super) torque_max: f64,
@@ -225,9 +221,7 @@ impl Gains {
             variant,
             params,
             t: p.period_s,
-            inv_t: 1.0 / p.period_s,
-            kp: p.kp,
-            kd: p.kd,
+            kd_over_t: p.kd / p.period_s,
             ki: p.ki,
             m_over_t: d.m_over_t,
             u_keep: d.u_keep,
@@ -238,10 +232,9 @@ impl Gains {
                 0.0
             },
             loop_gain,
-            inv_loop_gain: 1.0 / loop_gain,
+            loop_gain_t: loop_gain * p.period_s,
             inv_loop_gain_t: 1.0 / (loop_gain * p.period_s),
             k_hat: d.k_hat,
-            k_hat_t: d.k_hat * p.period_s,
             torque_min: p.torque_min,
             torque_max: p.torque_max,
         }
@@ -341,9 +334,7 @@ mod tests {
     }
 
     fn broken(p: GainParams) -> Vec<(&'static str, String)> {
-        p.violations()
-            .map(|e| (e.field, e.to_string()))
-            .collect()
+        p.violations().map(|e| (e.field, e.to_string())).collect()
     }
 
     #[test]

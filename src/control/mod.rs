@@ -71,7 +71,9 @@ pub enum StepError {
     },
     /// The inputs are finite but so large for these gains that the result
     /// overflowed.
-    #[error("the step overflowed: inputs too large for these gains (q_s = {q_s} rad, f = {f} Nm, f_d = {f_d} Nm)")]
+    #[error(
+        "the step overflowed: inputs too large for these gains (q_s = {q_s} rad, f = {f} Nm, f_d = {f_d} Nm)"
+    )]
     Overflow {
         /// q_s(k) [rad].
         q_s: f64,
@@ -137,7 +139,10 @@ impl State {
     }
 
     fn is_finite(&self) -> bool {
-        self.q_x.is_finite() && self.u_x.is_finite() && self.a.is_finite() && self.q_s_prev.is_finite()
+        self.q_x.is_finite()
+            && self.u_x.is_finite()
+            && self.a.is_finite()
+            && self.q_s_prev.is_finite()
     }
 
     /// One control step k of `gains.variant()`: from the state at k−1 and
@@ -164,49 +169,52 @@ impl State {
         } else {
             u_free
         };
-        // (37b): where the proxy would go if nothing saturated.
-        let q_x_star = prev.q_x + g.t * u_star;
-        // The acceleration feed-forward M (u_x* − u_x(k−1))/T, projected onto
-        // 𝓕 by Modification C (64a).
-        let ff = g.m_over_t * (u_star - prev.u_x);
-        let ff = if g.variant.has_presaturation_feedforward() {
-            proj(ff, g.torque_min, g.torque_max)
+        // The feed-forward, split by where it lives in the algebraic loop.
+        // In (37d) the acceleration M (q_x − q_x(k−1) − T u_x(k−1))/T² is
+        // part of the loop, whose gain is then G = K̂ + M/T², leaving the
+        // fixed term −M u_x(k−1)/T. Modification C (64a) takes the
+        // feed-forward M (u_x* − u_x(k−1))/T from the pre-saturation velocity
+        // and projects it onto 𝓕: all of it is fixed, and G = K̂.
+        let ff_fixed = if g.variant.has_presaturation_feedforward() {
+            proj(g.m_over_t * (u_star - prev.u_x), g.torque_min, g.torque_max)
         } else {
-            ff
+            -g.m_over_t * prev.u_x
         };
         // (37c)
-        let phi_b = g.kd * (prev.q_x - prev.q_s_prev) * g.inv_t - g.ki * prev.a;
-        // (37d–f) and (64a–c) with q_s* substituted: the unbounded torque is
-        // τ* = K̂ (q_x* − q_s) − φ_b + ff. For cO this is (38b) evaluated on
-        // the free proxy, so one expression serves the whole family. q_x* is
-        // expanded so that u_x* enters late: the terms known from step k−1
-        // are summed while u_x* is still being computed.
+        let phi_b = g.kd_over_t * (prev.q_x - prev.q_s_prev) - g.ki * prev.a;
+        // The PID's torque if the proxy stayed where it was.
         let held = g.k_hat * (prev.q_x - q_s) - phi_b;
-        let tau_star = held + g.k_hat_t * u_star + ff;
+        // (37b, d–f) / (64a–c) with q_s* substituted: the unbounded torque
+        // τ* = G (q_x* − q_s*) = held + G T u_x* + ff_fixed. For cO this is
+        // (38b) evaluated on the free proxy: one expression for the family.
+        let tau_star = held + g.loop_gain_t * u_star + ff_fixed;
         // (37g)
         let tau = proj(tau_star, g.torque_min, g.torque_max);
         let saturated = tau != tau_star;
-
+        // The proxy's velocity over the step, (q_x(k) − q_x(k−1))/T. Free, it
+        // is u_x*. Saturated, the algebraic loop (37h)/(64e) pins τ to the
+        // bound: τ = held + G T u + ff_fixed, so the proxy moves exactly as
+        // far as the bounded torque allows. cO's proxy ignores saturation:
+        // it is (15a) integrated as is, and runs away.
+        //
+        // Kept as a branch rather than a select: the branch predicts well
+        // (saturation comes in stretches), and it keeps the free step's
+        // proxy update off the chain through τ*.
         let (q_x, u_x) = if saturated && g.variant.is_bounded() {
-            // (37h)/(64e) as q_x = q_x* − (τ* − τ)/loop_gain: the normal cone
-            // pulls the proxy back exactly as far as keeps τ in 𝓕 (the term
-            // λ of (39)–(40)). Then (37i), u_x = (q_x − q_x(k−1))/T, which is
-            // u_x* − (τ* − τ)/(loop_gain T); written so, neither suffers the
-            // cancellation of subtracting nearby positions.
-            let lambda = tau_star - tau;
-            let u_post = u_star - lambda * g.inv_loop_gain_t;
+            let u = ((tau - ff_fixed) - held) * g.inv_loop_gain_t;
+            // (37i), or (54)/(65i) with Modification B: saturation may only
+            // take kinetic energy out of the proxy, never put it in. (Free,
+            // u = u_x* and the projection does nothing.)
             let u_x = if g.variant.has_dissipative_velocity() {
-                // (54)/(65i), Modification B: saturation may only take
-                // kinetic energy out of the proxy, never put it in.
-                proj(u_post, u_star.min(0.0), u_star.max(0.0))
+                proj_towards_zero(u, u_star)
             } else {
-                u_post
+                u
             };
-            (q_x_star - lambda * g.inv_loop_gain, u_x)
+            // (37h), as q_x(k) = q_x(k−1) + T u.
+            (prev.q_x + g.t * u, u_x)
         } else {
-            // τ* ∈ 𝓕 (then (37) is (38) and q_x = q_x*, u_x = u_x*), or cO,
-            // whose proxy ignores saturation: it is (15a) integrated as is.
-            (q_x_star, u_star)
+            // (37b): τ* ∈ 𝓕, so q_x = q_x* and u_x = u_x*, or cO.
+            (prev.q_x + g.t * u_star, u_star)
         };
         // (37j)
         let a = prev.a + g.t * (q_x - q_s);
@@ -243,6 +251,15 @@ fn proj(x: f64, lo: f64, hi: f64) -> f64 {
         lo
     } else {
         x
+    }
+}
+
+/// proj onto co{0, end}, the segment from 0 to `end` (54).
+fn proj_towards_zero(x: f64, end: f64) -> f64 {
+    if end >= 0.0 {
+        proj(x, 0.0, end)
+    } else {
+        proj(x, end, 0.0)
     }
 }
 
@@ -294,6 +311,10 @@ mod tests {
         assert_eq!(dzn(0.3, 0.5), 0.0);
         assert_eq!(dzn(1e-300, 0.0), 1e-300);
         assert_eq!(dzn(0.0, 0.0), 0.0);
+        assert_eq!(proj_towards_zero(2.0, 1.0), 1.0);
+        assert_eq!(proj_towards_zero(-2.0, 1.0), 0.0);
+        assert_eq!(proj_towards_zero(0.5, -1.0), 0.0);
+        assert_eq!(proj_towards_zero(-0.5, -1.0), -0.5);
     }
 
     #[test]
@@ -316,7 +337,10 @@ mod tests {
         // At rest at 0, f = 0.1 Nm: u* = T f/(Mx + Bx T), q_x* = T u*,
         // phi_b = phi_a = 0, q_s* = 0, tau* = (K^ + M/T^2) T u*.
         let g = paper(Variant::CP);
-        let (s, d) = State::at_rest(0.0).unwrap().step(&g, input(0.0, 0.1, 0.0)).unwrap();
+        let (s, d) = State::at_rest(0.0)
+            .unwrap()
+            .step(&g, input(0.0, 0.1, 0.0))
+            .unwrap();
         let u = 0.001 * 0.1 / (0.2 + 0.2 * 0.001);
         let tau = (160_006.0 + 3.0e6) * 0.001 * u;
         assert!((d.tau_star - tau).abs() < 1e-9 * tau);

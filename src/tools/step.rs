@@ -148,10 +148,16 @@ mod tests {
     #[test]
     fn bad_rows_name_their_line_and_write_nothing() {
         for (input, needle) in [
-            ("qs,f,fd\n0,0,0\n0,x,0\n", "line 3: f = \"x\" is not a number"),
+            (
+                "qs,f,fd\n0,0,0\n0,x,0\n",
+                "line 3: f = \"x\" is not a number",
+            ),
             ("qs,f,fd\n0,0,0\n0,0,0\n0,0\n", "line 4: expected 3 fields"),
             ("qs,f,fd\n0,0,NaN\n", "line 2: fd = NaN is not finite"),
-            ("qs,f,fd\n0,0,0\n1e308,1e308,1e308\n", "line 3: the step overflowed"),
+            (
+                "qs,f,fd\n0,0,0\n1e308,1e308,1e308\n",
+                "line 3: the step overflowed",
+            ),
         ] {
             let mut out = Vec::new();
             let e = run(&gains(), input.as_bytes(), &mut out).unwrap_err();
