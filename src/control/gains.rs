@@ -301,9 +301,10 @@ impl fmt::Display for Gains {
 }
 
 #[cfg(test)]
-mod tests {
+pub(super) mod tests {
     use super::*;
 
+    /// The parameters of the paper's Section IV.
     pub(crate) fn paper() -> GainParams {
         GainParams {
             period_s: 0.001,

@@ -279,22 +279,7 @@ mod tests {
     use super::*;
 
     fn paper(variant: Variant) -> Gains {
-        Gains::new(
-            variant,
-            GainParams {
-                period_s: 0.001,
-                kp: 20000.0,
-                kd: 140.0,
-                ki: 6000.0,
-                inertia_ff: 3.0,
-                proxy_inertia: 0.2,
-                proxy_damping: 0.2,
-                proxy_friction: 0.2,
-                torque_min: -7.5,
-                torque_max: 7.5,
-            },
-        )
-        .unwrap()
+        Gains::new(variant, gains::tests::paper()).unwrap()
     }
 
     fn input(q_s: f64, f: f64, f_d: f64) -> Input {
