@@ -4,6 +4,8 @@
 //!
 //! - [`control`]: the controller family of Kikuuwe's paper as pure steps
 //!   (no I/O, no clock, no allocation, no panics);
+//! - [`math`]: proj, dzn and the projection onto a segment, shared by the
+//!   controller and the simulated plant;
 //! - [`config`]: the TOML configuration, read in two stages (raw serde
 //!   structs, then validated types the core trusts);
 //! - [`tools`]: the offline commands of the `tbac` binary, as library
@@ -11,4 +13,5 @@
 
 pub mod config;
 pub mod control;
+pub mod math;
 pub mod tools;

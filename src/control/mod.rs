@@ -19,6 +19,8 @@ mod variant;
 pub use gains::{GainError, GainParams, Gains};
 pub use variant::{UnknownVariant, Variant};
 
+use crate::math::{dzn, proj, proj_towards_zero};
+
 /// The controller's memory between two steps. All fields are finite: the
 /// constructors refuse anything else and [`State::step`] never commits a
 /// non-finite value.
@@ -242,38 +244,6 @@ impl State {
     }
 }
 
-/// proj onto [lo, hi] (4), for lo ≤ hi. Written with comparisons rather than
-/// `f64::clamp`, which panics on a bad interval: this module never panics.
-fn proj(x: f64, lo: f64, hi: f64) -> f64 {
-    if x > hi {
-        hi
-    } else if x < lo {
-        lo
-    } else {
-        x
-    }
-}
-
-/// proj onto co{0, end}, the segment from 0 to `end` (54).
-fn proj_towards_zero(x: f64, end: f64) -> f64 {
-    if end >= 0.0 {
-        proj(x, 0.0, end)
-    } else {
-        proj(x, end, 0.0)
-    }
-}
-
-/// dzn over [−w, w] (5), for w ≥ 0; the identity when w = 0.
-fn dzn(x: f64, w: f64) -> f64 {
-    if x > w {
-        x - w
-    } else if x < -w {
-        x + w
-    } else {
-        0.0
-    }
-}
-
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -284,22 +254,6 @@ mod tests {
 
     fn input(q_s: f64, f: f64, f_d: f64) -> Input {
         Input { q_s, f, f_d }
-    }
-
-    #[test]
-    fn helpers() {
-        assert_eq!(proj(2.0, -1.0, 1.0), 1.0);
-        assert_eq!(proj(-2.0, -1.0, 1.0), -1.0);
-        assert_eq!(proj(0.5, -1.0, 1.0), 0.5);
-        assert_eq!(dzn(2.0, 0.5), 1.5);
-        assert_eq!(dzn(-2.0, 0.5), -1.5);
-        assert_eq!(dzn(0.3, 0.5), 0.0);
-        assert_eq!(dzn(1e-300, 0.0), 1e-300);
-        assert_eq!(dzn(0.0, 0.0), 0.0);
-        assert_eq!(proj_towards_zero(2.0, 1.0), 1.0);
-        assert_eq!(proj_towards_zero(-2.0, 1.0), 0.0);
-        assert_eq!(proj_towards_zero(0.5, -1.0), 0.0);
-        assert_eq!(proj_towards_zero(-0.5, -1.0), -0.5);
     }
 
     #[test]
