@@ -3,11 +3,15 @@
 //! validation turns them into the types the core trusts, reporting every
 //! problem at once with the key, the value and the rule.
 //!
+//! Scenario files for the simulator are read the same way
+//! ([`load_scenario`]); their schema lives with the simulator.
+//!
 //! The `[controller]` table is shared by every tool: a file holding only it
 //! is complete for `tbac step`, and a larger file (the daemon's, with more
 //! tables) is accepted too, its other tables left to their own readers.
 
 use crate::control::{GainParams, Gains, Variant};
+use crate::sim::{RawScenario, Scenario};
 use serde::Deserialize;
 use std::path::{Path, PathBuf};
 
@@ -96,7 +100,7 @@ impl RawController {
 
     /// Validates the table into [`Gains`], or lists every problem, each as
     /// `controller.key = value: rule`.
-    pub fn validate(&self) -> Result<Gains, Vec<String>> {
+    pub fn validate(self) -> Result<Gains, Vec<String>> {
         let variant = self.variant.parse::<Variant>();
         let mut problems: Vec<String> = Vec::new();
         if let Err(e) = &variant {
@@ -119,18 +123,35 @@ impl RawController {
 /// Reads the `[controller]` table of `path` and validates it. `variant`,
 /// when given, replaces the file's `controller.variant` before validation.
 pub fn load_controller(path: &Path, variant: Option<&str>) -> Result<Gains, ConfigError> {
+    load(path, parse_controller, |mut raw| {
+        if let Some(v) = variant {
+            v.clone_into(&mut raw.variant);
+        }
+        raw.validate()
+    })
+}
+
+/// Reads a scenario file and validates it.
+pub fn load_scenario(path: &Path) -> Result<Scenario, ConfigError> {
+    load(path, RawScenario::parse, RawScenario::validate)
+}
+
+/// Reads `path`, parses it with `parse` and validates it with `validate`,
+/// naming the file in every error.
+fn load<R, T>(
+    path: &Path,
+    parse: impl FnOnce(&str) -> Result<R, toml::de::Error>,
+    validate: impl FnOnce(R) -> Result<T, Vec<String>>,
+) -> Result<T, ConfigError> {
     let text = std::fs::read_to_string(path).map_err(|error| ConfigError::Read {
         path: path.to_owned(),
         error,
     })?;
-    let mut raw = parse_controller(&text).map_err(|error| ConfigError::Parse {
+    let raw = parse(&text).map_err(|error| ConfigError::Parse {
         path: path.to_owned(),
         error,
     })?;
-    if let Some(v) = variant {
-        v.clone_into(&mut raw.variant);
-    }
-    raw.validate().map_err(|problems| ConfigError::Invalid {
+    validate(raw).map_err(|problems| ConfigError::Invalid {
         path: path.to_owned(),
         problems,
     })

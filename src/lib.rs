@@ -14,4 +14,5 @@
 pub mod config;
 pub mod control;
 pub mod math;
+pub mod sim;
 pub mod tools;

@@ -53,5 +53,4 @@ mod tests {
         assert_eq!(proj_towards_zero(0.5, -1.0), 0.0);
         assert_eq!(proj_towards_zero(-0.5, -1.0), -0.5);
     }
-
 }

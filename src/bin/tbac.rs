@@ -1,8 +1,11 @@
 //! `tbac`: offline tools for the torque-bounded admittance controller.
 
+use anyhow::Context;
 use clap::{Parser, Subcommand};
 use std::path::PathBuf;
 use std::process::ExitCode;
+use tbac::config::{load_controller, load_scenario};
+use tbac::tools::sim;
 
 #[derive(Parser)]
 #[command(
@@ -26,13 +29,85 @@ enum Command {
         #[arg(long)]
         variant: Option<String>,
     },
+    /// Simulate the controller in closed loop with a joint, as a scenario
+    /// file describes, and write the run as CSV (and a plot).
+    Sim {
+        /// A TOML file with a [controller] table.
+        #[arg(long)]
+        config: PathBuf,
+        /// The scenario (plant, surroundings, events).
+        #[arg(long)]
+        scenario: PathBuf,
+        /// Override controller.variant.
+        #[arg(long)]
+        variant: Option<String>,
+        /// Where to write the CSV (header t,qs,qx,tau,f,fd,...).
+        #[arg(long)]
+        csv: PathBuf,
+        /// Also draw the run (.svg or .png).
+        #[arg(long)]
+        plot: Option<PathBuf>,
+    },
+    /// Run several variants on one scenario: a metrics table on stdout and,
+    /// optionally, the runs side by side.
+    Compare {
+        /// A TOML file with a [controller] table (its variant is ignored).
+        #[arg(long)]
+        config: PathBuf,
+        /// The scenario.
+        #[arg(long)]
+        scenario: PathBuf,
+        /// Comma-separated variants, e.g. cO,cP,cPABC; a trailing "o" (cPo,
+        /// cPABCo) sets inertia_ff = 0, as the paper's names do.
+        #[arg(long, value_delimiter = ',', default_value = "cO,cP,cPABC")]
+        variants: Vec<String>,
+        /// Draw the runs side by side (.svg or .png).
+        #[arg(long)]
+        plot: Option<PathBuf>,
+    },
 }
 
 fn run(cli: Cli) -> anyhow::Result<()> {
     match cli.command {
         Command::Step { config, variant } => {
-            let gains = tbac::config::load_controller(&config, variant.as_deref())?;
+            let gains = load_controller(&config, variant.as_deref())?;
             tbac::tools::step::run(&gains, std::io::stdin().lock(), std::io::stdout().lock())?;
+        }
+        Command::Sim {
+            config,
+            scenario,
+            variant,
+            csv,
+            plot,
+        } => {
+            let gains = load_controller(&config, variant.as_deref())?;
+            let scenario = load_scenario(&scenario)?;
+            let member = sim::Member {
+                label: gains.variant().name().to_owned(),
+                gains,
+            };
+            let runs = sim::run_members(&[member], &scenario)?;
+            let file = std::fs::File::create(&csv)
+                .with_context(|| format!("cannot create {}", csv.display()))?;
+            sim::write_csv(&runs[0].1, std::io::BufWriter::new(file))?;
+            if let Some(path) = plot {
+                tbac::tools::plot::plot(&path, &runs, &scenario, gains.torque_bounds())?;
+            }
+        }
+        Command::Compare {
+            config,
+            scenario,
+            variants,
+            plot,
+        } => {
+            let gains = load_controller(&config, None)?;
+            let scenario = load_scenario(&scenario)?;
+            let members = sim::members(&gains, &variants)?;
+            let runs = sim::run_members(&members, &scenario)?;
+            sim::write_table(&runs, &scenario, std::io::stdout().lock())?;
+            if let Some(path) = plot {
+                tbac::tools::plot::plot(&path, &runs, &scenario, gains.torque_bounds())?;
+            }
         }
     }
     Ok(())

@@ -1,0 +1,409 @@
+//! Scenario files: the plant, its surroundings and what happens to it, in
+//! TOML. Read in two stages like the controller table: serde fills
+//! [`RawScenario`] (unknown keys are errors, by name), then
+//! [`RawScenario::validate`] checks every rule at once and seals the result
+//! in a [`Scenario`] the simulator trusts.
+
+use serde::Deserialize;
+
+/// A scenario as written. Tables other than `[plant]` are optional; event
+/// lists may be empty. Overlapping events add up.
+#[derive(Clone, Debug, Deserialize, PartialEq)]
+#[serde(deny_unknown_fields)]
+pub struct RawScenario {
+    /// Length of the run [s].
+    pub duration_s: f64,
+    /// Seed of the sensor noise; runs with the same seed are identical.
+    #[serde(default)]
+    pub seed: u64,
+    /// The joint, (16).
+    pub plant: RawPlant,
+    /// The servo drive between the command and the joint.
+    #[serde(default)]
+    pub drive: RawDrive,
+    /// Sensor–actuator compliance: the joint as two masses, motor and link.
+    pub compliance: Option<RawCompliance>,
+    /// A one-sided surface, (21).
+    pub environment: Option<RawEnvironment>,
+    /// Force-sensor realism.
+    #[serde(default)]
+    pub sensor: RawSensor,
+    /// Encoder realism.
+    #[serde(default)]
+    pub encoder: RawEncoder,
+    /// Forces on the force sensor (measured), e.g. a hand on the knob.
+    #[serde(default)]
+    pub sensor_force: Vec<RawForce>,
+    /// Forces on the link, not measured (f_e of (16)).
+    #[serde(default)]
+    pub link_force: Vec<RawForce>,
+    /// The link held where it is at `start_s` by a stiff damped spring.
+    #[serde(default)]
+    pub link_hold: Vec<RawHold>,
+    /// The force command f_d; 0 where no event is active.
+    #[serde(default)]
+    pub force_command: Vec<RawForce>,
+}
+
+/// `[plant]`: M_r q̈ + B_r q̇ = τ + f + f_e, plus Coulomb friction.
+#[derive(Clone, Debug, Deserialize, PartialEq)]
+#[serde(deny_unknown_fields)]
+pub struct RawPlant {
+    /// M_r [kg m²], the whole joint (motor and link).
+    pub inertia: f64,
+    /// B_r [Nm s/rad], on the motor side.
+    pub damping: f64,
+    /// Joint Coulomb friction [Nm], on the motor side.
+    #[serde(default)]
+    pub coulomb_friction: f64,
+    /// Position at t = 0 [rad]; the joint starts at rest.
+    #[serde(default)]
+    pub initial_position: f64,
+}
+
+/// `[drive]`: what stands between the controller's τ and the joint.
+#[derive(Clone, Debug, Default, Deserialize, PartialEq)]
+#[serde(deny_unknown_fields)]
+pub struct RawDrive {
+    /// The drive's own torque limit [Nm], symmetric; none if absent.
+    pub torque_limit: Option<f64>,
+    /// Command delay in control periods: τ(k) acts during period k + N.
+    #[serde(default)]
+    pub delay_periods: u32,
+}
+
+/// `[compliance]`: the motor (encoder side) and the link (sensor side)
+/// joined by a spring-damper; Remarks 1–3 of the paper.
+#[derive(Clone, Debug, Deserialize, PartialEq)]
+#[serde(deny_unknown_fields)]
+pub struct RawCompliance {
+    /// Link-side share of `plant.inertia` [kg m²].
+    pub link_inertia: f64,
+    /// Transmission stiffness [Nm/rad].
+    pub stiffness: f64,
+    /// Transmission damping [Nm s/rad].
+    pub damping: f64,
+}
+
+/// `[environment]`: a surface in contact when q < position. It only pushes:
+/// f = max(0, K_r (position − q) − D q̇) in contact, 0 out of contact, and
+/// it pushes through the force sensor, so it is measured.
+#[derive(Clone, Debug, Deserialize, PartialEq)]
+#[serde(deny_unknown_fields)]
+pub struct RawEnvironment {
+    /// Surface position [rad].
+    pub position: f64,
+    /// K_r [Nm/rad].
+    pub stiffness: f64,
+    /// Damping in contact [Nm s/rad].
+    pub damping: f64,
+}
+
+/// `[sensor]`: measured f = quantised(true f + bias + noise).
+#[derive(Clone, Debug, Default, Deserialize, PartialEq)]
+#[serde(deny_unknown_fields)]
+pub struct RawSensor {
+    /// Standard deviation of Gaussian noise [Nm].
+    #[serde(default)]
+    pub noise_std: f64,
+    /// Constant offset [Nm].
+    #[serde(default)]
+    pub bias: f64,
+    /// Quantisation step [Nm]; 0 for none.
+    #[serde(default)]
+    pub resolution: f64,
+}
+
+/// `[encoder]`: the measured position is quantised to whole counts.
+#[derive(Clone, Debug, Default, Deserialize, PartialEq)]
+#[serde(deny_unknown_fields)]
+pub struct RawEncoder {
+    /// Counts per radian; absent for an ideal encoder.
+    pub counts_per_rad: Option<f64>,
+}
+
+/// A force active on [start_s, end_s): `value`, optionally ramped up over
+/// `rise_s` at the start and down over `rise_s` at the end.
+#[derive(Clone, Copy, Debug, Deserialize, PartialEq)]
+#[serde(deny_unknown_fields)]
+pub struct RawForce {
+    /// Start [s].
+    pub start_s: f64,
+    /// End [s].
+    pub end_s: f64,
+    /// Force [Nm].
+    pub value: f64,
+    /// Ramp time at each end [s]; 0 for a step.
+    #[serde(default)]
+    pub rise_s: f64,
+}
+
+/// A hold of the link on [start_s, end_s) by a spring anchored where the
+/// link is at `start_s`.
+#[derive(Clone, Copy, Debug, Deserialize, PartialEq)]
+#[serde(deny_unknown_fields)]
+pub struct RawHold {
+    /// Start [s].
+    pub start_s: f64,
+    /// End [s].
+    pub end_s: f64,
+    /// Spring [Nm/rad].
+    pub stiffness: f64,
+    /// Damper [Nm s/rad].
+    pub damping: f64,
+}
+
+/// A validated scenario: every rule of [`RawScenario::validate`] holds.
+#[derive(Clone, Debug, PartialEq)]
+pub struct Scenario {
+    raw: RawScenario,
+}
+
+impl Scenario {
+    /// The validated contents.
+    pub fn get(&self) -> &RawScenario {
+        &self.raw
+    }
+}
+
+impl RawForce {
+    /// The force at `t` [s]: trapezoidal over [start_s, end_s).
+    pub fn at(&self, t: f64) -> f64 {
+        if t < self.start_s || t >= self.end_s {
+            return 0.0;
+        }
+        if self.rise_s <= 0.0 {
+            return self.value;
+        }
+        let ramp = ((t - self.start_s) / self.rise_s)
+            .min((self.end_s - t) / self.rise_s)
+            .min(1.0);
+        self.value * ramp
+    }
+}
+
+/// Sum of every event's force at `t` [s].
+pub fn total(events: &[RawForce], t: f64) -> f64 {
+    events.iter().map(|e| e.at(t)).sum()
+}
+
+/// Collects broken rules as `key = value: rule`.
+struct Problems(Vec<String>);
+
+impl Problems {
+    fn check(&mut self, ok: bool, key: &str, value: f64, rule: &str) {
+        if !ok {
+            self.0.push(format!("{key} = {value}: {rule}"));
+        }
+    }
+
+    fn finite(&mut self, key: &str, value: f64) {
+        self.check(value.is_finite(), key, value, "must be finite");
+    }
+
+    fn positive(&mut self, key: &str, value: f64) {
+        self.check(
+            value.is_finite() && value > 0.0,
+            key,
+            value,
+            "must be finite and > 0",
+        );
+    }
+
+    fn nonneg(&mut self, key: &str, value: f64) {
+        self.check(
+            value.is_finite() && value >= 0.0,
+            key,
+            value,
+            "must be finite and >= 0",
+        );
+    }
+
+    fn interval(&mut self, key: &str, start_s: f64, end_s: f64) {
+        self.nonneg(&format!("{key}.start_s"), start_s);
+        self.check(
+            end_s.is_finite() && end_s > start_s,
+            &format!("{key}.end_s"),
+            end_s,
+            "must be finite and > start_s",
+        );
+    }
+}
+
+impl RawScenario {
+    /// Parses a scenario document.
+    pub fn parse(text: &str) -> Result<RawScenario, toml::de::Error> {
+        toml::from_str(text)
+    }
+
+    /// Checks every rule and seals the scenario, or lists every problem.
+    pub fn validate(self) -> Result<Scenario, Vec<String>> {
+        let mut p = Problems(Vec::new());
+        p.positive("duration_s", self.duration_s);
+        let plant = &self.plant;
+        p.positive("plant.inertia", plant.inertia);
+        p.nonneg("plant.damping", plant.damping);
+        p.nonneg("plant.coulomb_friction", plant.coulomb_friction);
+        p.finite("plant.initial_position", plant.initial_position);
+        if let Some(limit) = self.drive.torque_limit {
+            p.positive("drive.torque_limit", limit);
+        }
+        if let Some(c) = &self.compliance {
+            p.check(
+                c.link_inertia.is_finite()
+                    && c.link_inertia > 0.0
+                    && c.link_inertia < plant.inertia,
+                "compliance.link_inertia",
+                c.link_inertia,
+                "must be > 0 and < plant.inertia (the motor keeps the rest)",
+            );
+            p.positive("compliance.stiffness", c.stiffness);
+            p.nonneg("compliance.damping", c.damping);
+        }
+        if let Some(e) = &self.environment {
+            p.finite("environment.position", e.position);
+            p.positive("environment.stiffness", e.stiffness);
+            p.nonneg("environment.damping", e.damping);
+        }
+        p.nonneg("sensor.noise_std", self.sensor.noise_std);
+        p.finite("sensor.bias", self.sensor.bias);
+        p.nonneg("sensor.resolution", self.sensor.resolution);
+        if let Some(cpr) = self.encoder.counts_per_rad {
+            p.positive("encoder.counts_per_rad", cpr);
+        }
+        for (name, list) in [
+            ("sensor_force", &self.sensor_force),
+            ("link_force", &self.link_force),
+            ("force_command", &self.force_command),
+        ] {
+            for (i, e) in list.iter().enumerate() {
+                let key = format!("{name}[{i}]");
+                p.interval(&key, e.start_s, e.end_s);
+                p.finite(&format!("{key}.value"), e.value);
+                p.check(
+                    e.rise_s.is_finite()
+                        && e.rise_s >= 0.0
+                        && (e.end_s <= e.start_s || 2.0 * e.rise_s <= e.end_s - e.start_s),
+                    &format!("{key}.rise_s"),
+                    e.rise_s,
+                    "must be >= 0 and fit twice in [start_s, end_s)",
+                );
+            }
+        }
+        for (i, h) in self.link_hold.iter().enumerate() {
+            let key = format!("link_hold[{i}]");
+            p.interval(&key, h.start_s, h.end_s);
+            p.positive(&format!("{key}.stiffness"), h.stiffness);
+            p.nonneg(&format!("{key}.damping"), h.damping);
+        }
+        if p.0.is_empty() {
+            Ok(Scenario { raw: self })
+        } else {
+            Err(p.0)
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    const ISSUE_EXAMPLE: &str = r#"
+        duration_s = 4.0
+        [plant]
+        inertia = 3.2
+        damping = 2.0
+        coulomb_friction = 0.0
+        initial_position = 0.0
+        [environment]
+        position = -0.2
+        stiffness = 2000.0
+        damping = 5.0
+        [[sensor_force]]
+        start_s = 0.5
+        end_s = 1.0
+        value = 2.0
+        [[link_force]]
+        start_s = 1.5
+        end_s = 2.0
+        value = -20.0
+        [[link_hold]]
+        start_s = 2.5
+        end_s = 3.5
+        stiffness = 1e5
+        damping = 500.0
+        [[force_command]]
+        start_s = 2.0
+        end_s = 4.0
+        value = -2.0
+    "#;
+
+    #[test]
+    fn the_issues_example_is_valid() {
+        let s = RawScenario::parse(ISSUE_EXAMPLE)
+            .unwrap()
+            .validate()
+            .unwrap();
+        let r = s.get();
+        assert_eq!(r.link_hold.len(), 1);
+        assert_eq!(total(&r.force_command, 3.0), -2.0);
+        assert_eq!(total(&r.force_command, 4.0), 0.0);
+        assert_eq!(total(&r.sensor_force, 0.5), 2.0);
+        assert!(r.compliance.is_none());
+        assert_eq!(r.drive.delay_periods, 0);
+    }
+
+    #[test]
+    fn unknown_keys_are_named() {
+        let text = ISSUE_EXAMPLE.replace("value = -20.0", "valeu = -20.0");
+        let e = RawScenario::parse(&text).unwrap_err().to_string();
+        assert!(e.contains("valeu"), "{e}");
+        let text = format!("{ISSUE_EXAMPLE}\n[gravity]\ng = 9.81\n");
+        let e = RawScenario::parse(&text).unwrap_err().to_string();
+        assert!(e.contains("gravity"), "{e}");
+    }
+
+    #[test]
+    fn every_problem_is_listed() {
+        let mut raw = RawScenario::parse(ISSUE_EXAMPLE).unwrap();
+        raw.plant.inertia = 0.0;
+        raw.link_force[0].end_s = 1.0;
+        raw.link_hold[0].stiffness = -1.0;
+        raw.sensor_force[0].rise_s = 0.3;
+        let problems = raw.validate().unwrap_err();
+        assert_eq!(problems.len(), 4, "{problems:?}");
+        assert!(problems.iter().any(|p| p.starts_with("plant.inertia = 0")));
+        assert!(
+            problems
+                .iter()
+                .any(|p| p.starts_with("link_force[0].end_s = 1"))
+        );
+        assert!(
+            problems
+                .iter()
+                .any(|p| p.starts_with("link_hold[0].stiffness = -1"))
+        );
+        assert!(
+            problems
+                .iter()
+                .any(|p| p.starts_with("sensor_force[0].rise_s = 0.3"))
+        );
+    }
+
+    #[test]
+    fn ramps_and_overlaps() {
+        let f = RawForce {
+            start_s: 1.0,
+            end_s: 2.0,
+            value: 4.0,
+            rise_s: 0.25,
+        };
+        assert_eq!(f.at(0.99), 0.0);
+        assert_eq!(f.at(1.125), 2.0);
+        assert_eq!(f.at(1.5), 4.0);
+        assert_eq!(f.at(1.875), 2.0);
+        assert_eq!(f.at(2.0), 0.0);
+        let g = RawForce { rise_s: 0.0, ..f };
+        assert_eq!(total(&[f, g], 1.5), 8.0);
+    }
+}

@@ -1,0 +1,171 @@
+//! `tbac sim` and `tbac compare`: closed-loop runs of the simulator, as CSV,
+//! a metrics table and plots in the layout of the paper's figures.
+
+use crate::control::{GainParams, Gains, UnknownVariant, Variant};
+use crate::sim::metrics::{Metrics, metrics};
+use crate::sim::{Sample, Scenario, SimError, simulate};
+use std::io::Write;
+
+/// The CSV columns: the fixed first six, then the rest of a sample.
+pub const CSV_HEADER: [&str; 14] = [
+    "t",
+    "qs",
+    "qx",
+    "tau",
+    "f",
+    "fd",
+    "tau_star",
+    "saturated",
+    "ux",
+    "q_link",
+    "v_link",
+    "q_motor",
+    "tau_applied",
+    "f_contact",
+];
+
+/// Why a run could not be written.
+#[derive(Debug, thiserror::Error)]
+pub enum SimToolError {
+    /// The simulation stopped.
+    #[error(transparent)]
+    Sim(#[from] SimError),
+    /// Writing the CSV failed.
+    #[error("cannot write the CSV: {0}")]
+    Csv(#[from] csv::Error),
+    /// Writing the table failed.
+    #[error("cannot write: {0}")]
+    Io(#[from] std::io::Error),
+}
+
+/// Writes `run` as CSV with [`CSV_HEADER`], numbers in shortest round-trip
+/// form, `saturated` as 0 or 1.
+pub fn write_csv(run: &[Sample], out: impl Write) -> Result<(), SimToolError> {
+    let mut w = csv::Writer::from_writer(out);
+    w.write_record(CSV_HEADER)?;
+    for s in run {
+        w.serialize((
+            s.t,
+            s.measured.q_s,
+            s.q_x,
+            s.tau,
+            s.measured.f,
+            s.measured.f_d,
+            s.tau_star,
+            u8::from(s.saturated),
+            s.u_x,
+            s.truth.q_link,
+            s.truth.v_link,
+            s.truth.q_motor,
+            s.truth.tau_applied,
+            s.truth.f_contact,
+        ))?;
+    }
+    w.flush()?;
+    Ok(())
+}
+
+/// One controller to run: a variant, or one of the paper's "o" members
+/// (cOo, cPo, cPBo, cPABCo: the variant with M = `inertia_ff` = 0).
+#[derive(Clone, Debug, PartialEq)]
+pub struct Member {
+    /// The name as the paper writes it.
+    pub label: String,
+    /// Its gains.
+    pub gains: Gains,
+}
+
+/// The members named in `names` (any case), each with the parameters of
+/// `base`; a trailing `o` sets M = 0 as in the paper.
+pub fn members(base: &Gains, names: &[String]) -> Result<Vec<Member>, UnknownVariant> {
+    names
+        .iter()
+        .map(|name| {
+            if let Ok(v) = name.parse::<Variant>() {
+                return Ok(Member {
+                    label: v.name().to_owned(),
+                    gains: base.with_variant(v),
+                });
+            }
+            let unknown = || UnknownVariant {
+                given: name.clone(),
+            };
+            let stem = name
+                .strip_suffix('o')
+                .or_else(|| name.strip_suffix('O'))
+                .ok_or_else(unknown)?;
+            let v = stem.parse::<Variant>().map_err(|_| unknown())?;
+            let params = GainParams {
+                inertia_ff: 0.0,
+                ..*base.params()
+            };
+            // M = 0 breaks no rule that the base parameters passed.
+            let gains = Gains::new(v, params).map_err(|_| unknown())?;
+            Ok(Member {
+                label: format!("{}o", v.name()),
+                gains,
+            })
+        })
+        .collect()
+}
+
+/// A finished run, labelled.
+pub type Run = (String, Vec<Sample>);
+
+/// Runs every member on `scenario`.
+pub fn run_members(members: &[Member], scenario: &Scenario) -> Result<Vec<Run>, SimError> {
+    members
+        .iter()
+        .map(|m| Ok((m.label.clone(), simulate(&m.gains, scenario)?)))
+        .collect()
+}
+
+/// Writes the metrics of each run as an aligned table.
+pub fn write_table(
+    runs: &[Run],
+    scenario: &Scenario,
+    mut out: impl Write,
+) -> Result<(), SimToolError> {
+    let all: Vec<(&str, Metrics)> = runs
+        .iter()
+        .map(|(label, r)| (label.as_str(), metrics(r, scenario)))
+        .collect();
+    let mut header = format!(
+        "{:<7} {:>12} {:>10} {:>8} {:>18} {:>8} {:>7}",
+        "variant", "peak|qx-qs|", "peak|tau|", "settle", "final f", "f rms", "losses"
+    );
+    let mut units = format!(
+        "{:<7} {:>12} {:>10} {:>8} {:>18} {:>8} {:>7}",
+        "", "[rad]", "[Nm]", "[s]", "[Nm]", "[Nm]", "contact"
+    );
+    if let Some((_, m)) = all.first() {
+        for s in &m.snap_backs {
+            let label = format!("snap {}", s.event);
+            header.push_str(&format!(" {label:>19}"));
+            units.push_str(&format!(" {:>19}", format!("[rad] @{}s", s.end_s)));
+        }
+    }
+    writeln!(out, "{header}")?;
+    writeln!(out, "{units}")?;
+    for (label, m) in &all {
+        let settle = m
+            .settle_s
+            .map_or("moving".to_owned(), |s| format!("{s:.3}"));
+        let (lo, hi) = m.final_force_nm;
+        let mut line = format!(
+            "{:<7} {:>12.5} {:>10.3} {:>8} {:>18} {:>8.4} {:>7}",
+            label,
+            m.peak_separation_rad,
+            m.peak_torque_nm,
+            settle,
+            format!("[{lo:.3}, {hi:.3}]"),
+            m.final_force_rms_nm,
+            m.contact_losses
+        );
+        for s in &m.snap_backs {
+            line.push_str(&format!(" {:>19.5}", s.distance_rad));
+        }
+        writeln!(out, "{line}")?;
+    }
+    Ok(())
+}
