@@ -5,6 +5,7 @@ use clap::{Parser, Subcommand};
 use std::path::PathBuf;
 use std::process::ExitCode;
 use tbac::config::{load_controller, load_scenario};
+use tbac::tools::plot::{self, Format};
 use tbac::tools::sim;
 
 #[derive(Parser)]
@@ -80,6 +81,9 @@ fn run(cli: Cli) -> anyhow::Result<()> {
             csv,
             plot,
         } => {
+            if let Some(path) = &plot {
+                Format::of(path)?;
+            }
             let gains = load_controller(&config, variant.as_deref())?;
             let scenario = load_scenario(&scenario)?;
             let member = sim::Member {
@@ -91,7 +95,7 @@ fn run(cli: Cli) -> anyhow::Result<()> {
                 .with_context(|| format!("cannot create {}", csv.display()))?;
             sim::write_csv(&runs[0].1, std::io::BufWriter::new(file))?;
             if let Some(path) = plot {
-                tbac::tools::plot::plot(&path, &runs, &scenario, gains.torque_bounds())?;
+                plot::plot(&path, &runs, &scenario, gains.torque_bounds())?;
             }
         }
         Command::Compare {
@@ -100,13 +104,16 @@ fn run(cli: Cli) -> anyhow::Result<()> {
             variants,
             plot,
         } => {
+            if let Some(path) = &plot {
+                Format::of(path)?;
+            }
             let gains = load_controller(&config, None)?;
             let scenario = load_scenario(&scenario)?;
             let members = sim::members(&gains, &variants)?;
             let runs = sim::run_members(&members, &scenario)?;
             sim::write_table(&runs, &scenario, std::io::stdout().lock())?;
             if let Some(path) = plot {
-                tbac::tools::plot::plot(&path, &runs, &scenario, gains.torque_bounds())?;
+                plot::plot(&path, &runs, &scenario, gains.torque_bounds())?;
             }
         }
     }

@@ -38,6 +38,27 @@ const SHADES: [(RGBColor, &str); 4] = [
     (RGBColor(60, 180, 90), "force command"),
 ];
 
+/// The file formats a plot can be written in.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Format {
+    /// Scalable vector graphics.
+    Svg,
+    /// A bitmap.
+    Png,
+}
+
+impl Format {
+    /// The format `path`'s extension names; checked before any work is
+    /// done, so a typo fails at once.
+    pub fn of(path: &Path) -> Result<Format, PlotError> {
+        match path.extension().and_then(|e| e.to_str()) {
+            Some(e) if e.eq_ignore_ascii_case("svg") => Ok(Format::Svg),
+            Some(e) if e.eq_ignore_ascii_case("png") => Ok(Format::Png),
+            _ => Err(PlotError::Format(path.to_owned())),
+        }
+    }
+}
+
 /// Draws `runs` side by side into `path`; `torque_bounds` is 𝓕 [Nm].
 pub fn plot(
     path: &Path,

@@ -1,0 +1,170 @@
+//! `tbac sim` and `tbac compare` as a user runs them.
+
+// Helpers outside #[test] functions unwrap too: a failed unwrap is a failed test.
+#![allow(clippy::unwrap_used)]
+
+use std::path::{Path, PathBuf};
+use std::process::{Command, Output};
+use tbac::config::{load_controller, load_scenario};
+use tbac::sim::simulate;
+
+const ROOT: &str = env!("CARGO_MANIFEST_DIR");
+
+fn path(rel: &str) -> PathBuf {
+    Path::new(ROOT).join(rel)
+}
+
+fn tbac(args: &[&str]) -> Output {
+    Command::new(env!("CARGO_BIN_EXE_tbac"))
+        .args(args)
+        .output()
+        .unwrap()
+}
+
+fn stderr(out: &Output) -> String {
+    String::from_utf8_lossy(&out.stderr).into_owned()
+}
+
+#[test]
+fn sim_writes_the_run_as_csv_bit_for_bit_and_plots_it() {
+    let dir = tempfile::tempdir().unwrap();
+    let csv = dir.path().join("run.csv");
+    let svg = dir.path().join("run.svg");
+    let png = dir.path().join("run.png");
+    let config = path("config/paper.toml");
+    let scenario = path("config/scenarios/exp3.toml");
+    for plot in [&svg, &png] {
+        let out = tbac(&[
+            "sim",
+            "--config",
+            config.to_str().unwrap(),
+            "--scenario",
+            scenario.to_str().unwrap(),
+            "--variant",
+            "cpa",
+            "--csv",
+            csv.to_str().unwrap(),
+            "--plot",
+            plot.to_str().unwrap(),
+        ]);
+        assert!(out.status.success(), "{}", stderr(&out));
+    }
+    assert!(std::fs::read_to_string(&svg).unwrap().contains("<svg"));
+    assert!(std::fs::read(&png).unwrap().starts_with(b"\x89PNG"));
+
+    let text = std::fs::read_to_string(&csv).unwrap();
+    let mut lines = text.lines();
+    assert!(lines.next().unwrap().starts_with("t,qs,qx,tau,f,fd,"));
+    let gains = load_controller(&config, Some("cPA")).unwrap();
+    let run = simulate(&gains, &load_scenario(&scenario).unwrap()).unwrap();
+    assert_eq!(run.len(), 8000);
+    let mut rows = 0;
+    for (line, s) in lines.zip(&run) {
+        let v: Vec<f64> = line.split(',').map(|x| x.parse().unwrap()).collect();
+        let want = [
+            s.t,
+            s.measured.q_s,
+            s.q_x,
+            s.tau,
+            s.measured.f,
+            s.measured.f_d,
+        ];
+        for (got, want) in v.iter().zip(want) {
+            assert_eq!(got.to_bits(), want.to_bits(), "{line}");
+        }
+        rows += 1;
+    }
+    assert_eq!(rows, run.len());
+}
+
+#[test]
+fn compare_prints_a_row_per_variant_including_the_o_members() {
+    let out = tbac(&[
+        "compare",
+        "--config",
+        path("config/paper.toml").to_str().unwrap(),
+        "--scenario",
+        path("config/scenarios/exp1.toml").to_str().unwrap(),
+        "--variants",
+        "cO,cP,cPABCo",
+    ]);
+    assert!(out.status.success(), "{}", stderr(&out));
+    let table = String::from_utf8(out.stdout).unwrap();
+    let rows: Vec<&str> = table.lines().skip(2).collect();
+    assert_eq!(rows.len(), 3, "{table}");
+    for (row, label) in rows.iter().zip(["cO ", "cP ", "cPABCo "]) {
+        assert!(row.starts_with(label), "{table}");
+    }
+    assert!(
+        table.lines().next().unwrap().contains("snap link_force[0]"),
+        "{table}"
+    );
+}
+
+#[test]
+fn bad_inputs_are_named() {
+    let dir = tempfile::tempdir().unwrap();
+    let config = path("config/paper.toml");
+    let csv = dir.path().join("x.csv");
+    let bad = dir.path().join("bad.toml");
+    let text = std::fs::read_to_string(path("config/scenarios/exp1.toml")).unwrap();
+    std::fs::write(&bad, text.replace("rise_s = 0.1", "rise = 0.1")).unwrap();
+    let out = tbac(&[
+        "sim",
+        "--config",
+        config.to_str().unwrap(),
+        "--scenario",
+        bad.to_str().unwrap(),
+        "--csv",
+        csv.to_str().unwrap(),
+    ]);
+    assert!(!out.status.success());
+    assert!(stderr(&out).contains("rise"), "{}", stderr(&out));
+    assert!(!csv.exists());
+
+    std::fs::write(&bad, text.replace("inertia = 3.2 ", "inertia = -3.2 ")).unwrap();
+    let out = tbac(&[
+        "sim",
+        "--config",
+        config.to_str().unwrap(),
+        "--scenario",
+        bad.to_str().unwrap(),
+        "--csv",
+        csv.to_str().unwrap(),
+    ]);
+    assert!(!out.status.success());
+    assert!(
+        stderr(&out).contains("plant.inertia = -3.2"),
+        "{}",
+        stderr(&out)
+    );
+
+    let out = tbac(&[
+        "compare",
+        "--config",
+        config.to_str().unwrap(),
+        "--scenario",
+        path("config/scenarios/exp1.toml").to_str().unwrap(),
+        "--variants",
+        "cO,cQ",
+        "--plot",
+        dir.path().join("x.svg").to_str().unwrap(),
+    ]);
+    assert!(!out.status.success());
+    assert!(stderr(&out).contains("\"cQ\""), "{}", stderr(&out));
+
+    let out = tbac(&[
+        "sim",
+        "--config",
+        config.to_str().unwrap(),
+        "--scenario",
+        path("config/scenarios/exp1.toml").to_str().unwrap(),
+        "--csv",
+        csv.to_str().unwrap(),
+        "--plot",
+        dir.path().join("x.jpg").to_str().unwrap(),
+    ]);
+    assert!(!out.status.success());
+    assert!(stderr(&out).contains(".svg or .png"), "{}", stderr(&out));
+    assert!(!csv.exists(), "a bad plot name fails before any work");
+}
