@@ -75,6 +75,21 @@ fn sim_writes_the_run_as_csv_bit_for_bit_and_plots_it() {
         rows += 1;
     }
     assert_eq!(rows, run.len());
+
+    // The paper's "o" names work here too: cPAo is cPA with M = 0.
+    let out = tbac(&[
+        "sim",
+        "--config",
+        config.to_str().unwrap(),
+        "--scenario",
+        scenario.to_str().unwrap(),
+        "--variant",
+        "cPAo",
+        "--csv",
+        csv.to_str().unwrap(),
+    ]);
+    assert!(out.status.success(), "{}", stderr(&out));
+    assert_ne!(std::fs::read_to_string(&csv).unwrap(), text);
 }
 
 #[test]

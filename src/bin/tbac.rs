@@ -39,7 +39,8 @@ enum Command {
         /// The scenario (plant, surroundings, events).
         #[arg(long)]
         scenario: PathBuf,
-        /// Override controller.variant.
+        /// Override controller.variant; a trailing "o" (cPo) also sets
+        /// inertia_ff = 0, as the paper's names do.
         #[arg(long)]
         variant: Option<String>,
         /// Where to write the CSV (header t,qs,qx,tau,f,fd,...).
@@ -84,13 +85,10 @@ fn run(cli: Cli) -> anyhow::Result<()> {
             if let Some(path) = &plot {
                 Format::of(path)?;
             }
-            let gains = load_controller(&config, variant.as_deref())?;
+            let gains = load_controller(&config, None)?;
             let scenario = load_scenario(&scenario)?;
-            let member = sim::Member {
-                label: gains.variant().name().to_owned(),
-                gains,
-            };
-            let runs = sim::run_members(&[member], &scenario)?;
+            let name = variant.unwrap_or_else(|| gains.variant().name().to_owned());
+            let runs = sim::run_members(&sim::members(&gains, &[name])?, &scenario)?;
             let file = std::fs::File::create(&csv)
                 .with_context(|| format!("cannot create {}", csv.display()))?;
             sim::write_csv(&runs[0].1, std::io::BufWriter::new(file))?;
