@@ -21,6 +21,22 @@ fn tbac(args: &[&str]) -> Output {
         .unwrap()
 }
 
+/// `tbac sim` with the paper's gains on `scenario`, writing `csv`.
+fn sim(scenario: &Path, csv: &Path, extra: &[&str]) -> Output {
+    let config = path("config/paper.toml");
+    let mut args = vec![
+        "sim",
+        "--config",
+        config.to_str().unwrap(),
+        "--scenario",
+        scenario.to_str().unwrap(),
+        "--csv",
+        csv.to_str().unwrap(),
+    ];
+    args.extend_from_slice(extra);
+    tbac(&args)
+}
+
 fn stderr(out: &Output) -> String {
     String::from_utf8_lossy(&out.stderr).into_owned()
 }
@@ -29,33 +45,31 @@ fn stderr(out: &Output) -> String {
 fn sim_writes_the_run_as_csv_bit_for_bit_and_plots_it() {
     let dir = tempfile::tempdir().unwrap();
     let csv = dir.path().join("run.csv");
-    let svg = dir.path().join("run.svg");
-    let png = dir.path().join("run.png");
-    let config = path("config/paper.toml");
     let scenario = path("config/scenarios/exp3.toml");
-    for plot in [&svg, &png] {
-        let out = tbac(&[
-            "sim",
-            "--config",
-            config.to_str().unwrap(),
-            "--scenario",
-            scenario.to_str().unwrap(),
-            "--variant",
-            "cpa",
-            "--csv",
-            csv.to_str().unwrap(),
-            "--plot",
-            plot.to_str().unwrap(),
-        ]);
+    for name in ["run.svg", "run.png"] {
+        let plot = dir.path().join(name);
+        let out = sim(
+            &scenario,
+            &csv,
+            &["--variant", "cpa", "--plot", plot.to_str().unwrap()],
+        );
         assert!(out.status.success(), "{}", stderr(&out));
     }
-    assert!(std::fs::read_to_string(&svg).unwrap().contains("<svg"));
-    assert!(std::fs::read(&png).unwrap().starts_with(b"\x89PNG"));
+    assert!(
+        std::fs::read_to_string(dir.path().join("run.svg"))
+            .unwrap()
+            .contains("<svg")
+    );
+    assert!(
+        std::fs::read(dir.path().join("run.png"))
+            .unwrap()
+            .starts_with(b"\x89PNG")
+    );
 
     let text = std::fs::read_to_string(&csv).unwrap();
     let mut lines = text.lines();
     assert!(lines.next().unwrap().starts_with("t,qs,qx,tau,f,fd,"));
-    let gains = load_controller(&config, Some("cPA")).unwrap();
+    let gains = load_controller(&path("config/paper.toml"), Some("cPA")).unwrap();
     let run = simulate(&gains, &load_scenario(&scenario).unwrap()).unwrap();
     assert_eq!(run.len(), 8000);
     let mut rows = 0;
@@ -77,17 +91,7 @@ fn sim_writes_the_run_as_csv_bit_for_bit_and_plots_it() {
     assert_eq!(rows, run.len());
 
     // The paper's "o" names work here too: cPAo is cPA with M = 0.
-    let out = tbac(&[
-        "sim",
-        "--config",
-        config.to_str().unwrap(),
-        "--scenario",
-        scenario.to_str().unwrap(),
-        "--variant",
-        "cPAo",
-        "--csv",
-        csv.to_str().unwrap(),
-    ]);
+    let out = sim(&scenario, &csv, &["--variant", "cPAo"]);
     assert!(out.status.success(), "{}", stderr(&out));
     assert_ne!(std::fs::read_to_string(&csv).unwrap(), text);
 }
@@ -119,66 +123,37 @@ fn compare_prints_a_row_per_variant_including_the_o_members() {
 #[test]
 fn bad_inputs_are_named() {
     let dir = tempfile::tempdir().unwrap();
-    let config = path("config/paper.toml");
     let csv = dir.path().join("x.csv");
     let bad = dir.path().join("bad.toml");
-    let text = std::fs::read_to_string(path("config/scenarios/exp1.toml")).unwrap();
+    let exp1 = path("config/scenarios/exp1.toml");
+    let text = std::fs::read_to_string(&exp1).unwrap();
+
     std::fs::write(&bad, text.replace("rise_s = 0.1", "rise = 0.1")).unwrap();
-    let out = tbac(&[
-        "sim",
-        "--config",
-        config.to_str().unwrap(),
-        "--scenario",
-        bad.to_str().unwrap(),
-        "--csv",
-        csv.to_str().unwrap(),
-    ]);
+    let out = sim(&bad, &csv, &[]);
     assert!(!out.status.success());
     assert!(stderr(&out).contains("rise"), "{}", stderr(&out));
     assert!(!csv.exists());
 
     std::fs::write(&bad, text.replace("inertia = 3.2 ", "inertia = -3.2 ")).unwrap();
-    let out = tbac(&[
-        "sim",
-        "--config",
-        config.to_str().unwrap(),
-        "--scenario",
-        bad.to_str().unwrap(),
-        "--csv",
-        csv.to_str().unwrap(),
-    ]);
+    let out = sim(&bad, &csv, &[]);
     assert!(!out.status.success());
-    assert!(
-        stderr(&out).contains("plant.inertia = -3.2"),
-        "{}",
-        stderr(&out)
-    );
+    let err = stderr(&out);
+    assert!(err.contains("plant.inertia = -3.2"), "{err}");
 
     let out = tbac(&[
         "compare",
         "--config",
-        config.to_str().unwrap(),
+        path("config/paper.toml").to_str().unwrap(),
         "--scenario",
-        path("config/scenarios/exp1.toml").to_str().unwrap(),
+        exp1.to_str().unwrap(),
         "--variants",
         "cO,cQ",
-        "--plot",
-        dir.path().join("x.svg").to_str().unwrap(),
     ]);
     assert!(!out.status.success());
     assert!(stderr(&out).contains("\"cQ\""), "{}", stderr(&out));
 
-    let out = tbac(&[
-        "sim",
-        "--config",
-        config.to_str().unwrap(),
-        "--scenario",
-        path("config/scenarios/exp1.toml").to_str().unwrap(),
-        "--csv",
-        csv.to_str().unwrap(),
-        "--plot",
-        dir.path().join("x.jpg").to_str().unwrap(),
-    ]);
+    let jpg = dir.path().join("x.jpg");
+    let out = sim(&exp1, &csv, &["--plot", jpg.to_str().unwrap()]);
     assert!(!out.status.success());
     assert!(stderr(&out).contains(".svg or .png"), "{}", stderr(&out));
     assert!(!csv.exists(), "a bad plot name fails before any work");

@@ -2,9 +2,10 @@
 
 use anyhow::Context;
 use clap::{Parser, Subcommand};
-use std::path::PathBuf;
+use std::path::{Path, PathBuf};
 use std::process::ExitCode;
 use tbac::config::{load_controller, load_scenario};
+use tbac::sim::Scenario;
 use tbac::tools::plot::{self, Format};
 use tbac::tools::sim;
 
@@ -82,19 +83,16 @@ fn run(cli: Cli) -> anyhow::Result<()> {
             csv,
             plot,
         } => {
-            if let Some(path) = &plot {
-                Format::of(path)?;
-            }
-            let gains = load_controller(&config, None)?;
-            let scenario = load_scenario(&scenario)?;
-            let name = variant.unwrap_or_else(|| gains.variant().name().to_owned());
-            let runs = sim::run_members(&sim::members(&gains, &[name])?, &scenario)?;
+            let runs = run_and_plot(
+                &config,
+                &scenario,
+                variant.map(|v| vec![v]),
+                plot.as_deref(),
+            )?
+            .0;
             let file = std::fs::File::create(&csv)
                 .with_context(|| format!("cannot create {}", csv.display()))?;
             sim::write_csv(&runs[0].1, std::io::BufWriter::new(file))?;
-            if let Some(path) = plot {
-                plot::plot(&path, &runs, &scenario, gains.torque_bounds())?;
-            }
         }
         Command::Compare {
             config,
@@ -102,20 +100,34 @@ fn run(cli: Cli) -> anyhow::Result<()> {
             variants,
             plot,
         } => {
-            if let Some(path) = &plot {
-                Format::of(path)?;
-            }
-            let gains = load_controller(&config, None)?;
-            let scenario = load_scenario(&scenario)?;
-            let members = sim::members(&gains, &variants)?;
-            let runs = sim::run_members(&members, &scenario)?;
+            let (runs, scenario) =
+                run_and_plot(&config, &scenario, Some(variants), plot.as_deref())?;
             sim::write_table(&runs, &scenario, std::io::stdout().lock())?;
-            if let Some(path) = plot {
-                plot::plot(&path, &runs, &scenario, gains.torque_bounds())?;
-            }
         }
     }
     Ok(())
+}
+
+/// Runs the members named in `names` (the config's variant if `None`) on
+/// the scenario and draws them into `plot` if given. A bad plot name fails
+/// before any work.
+fn run_and_plot(
+    config: &Path,
+    scenario: &Path,
+    names: Option<Vec<String>>,
+    plot: Option<&Path>,
+) -> anyhow::Result<(Vec<sim::Run>, Scenario)> {
+    if let Some(path) = plot {
+        Format::of(path)?;
+    }
+    let gains = load_controller(config, None)?;
+    let scenario = load_scenario(scenario)?;
+    let names = names.unwrap_or_else(|| vec![gains.variant().name().to_owned()]);
+    let runs = sim::run_members(&sim::members(&gains, &names)?, &scenario)?;
+    if let Some(path) = plot {
+        plot::plot(path, &runs, &scenario, gains.torque_bounds())?;
+    }
+    Ok((runs, scenario))
 }
 
 fn main() -> ExitCode {
