@@ -16,3 +16,4 @@ pub mod control;
 pub mod math;
 pub mod sim;
 pub mod tools;
+pub mod wire;

@@ -1,0 +1,258 @@
+//! Layouts from a DBC file, by message and signal name, parsed with the
+//! `can-dbc` crate. The names default to those of the shipped
+//! `config/tbac.dbc`, so a DBC that follows it needs no names at all.
+
+use super::FrameId;
+use super::layout::{
+    EncoderLayout, ForceLayout, ForcePart, Layouts, Message, StatusLayout, TelemetryLayout,
+    TorqueLayout,
+};
+use super::signal::{ByteOrder, Kind, Signal};
+use can_dbc::{Dbc, MessageId, NumericValue, SignalExtendedValueType, ValueType};
+
+/// The shipped DBC, describing [`Layouts::default_fd`].
+pub const SHIPPED: &str = include_str!("../../config/tbac.dbc");
+
+/// Which DBC message and signals carry each part of the protocol.
+#[derive(Clone, Debug, PartialEq, Eq)]
+pub struct Names {
+    /// Encoder: message, position, velocity, status, counter.
+    pub encoder: [Option<String>; 5],
+    /// Force frame A: message, force, status, counter.
+    pub force: [Option<String>; 4],
+    /// Force frame B of a split sample: message, force, status, counter.
+    pub force_b: Option<[Option<String>; 4]>,
+    /// Torque: message, torque, enable, counter.
+    pub torque: [Option<String>; 4],
+    /// Status: message, state, fault code, cycle.
+    pub status: [Option<String>; 4],
+    /// Telemetry: message, q_x, τ*, saturated; `None` for no telemetry.
+    pub telemetry: Option<[Option<String>; 4]>,
+}
+
+fn names<const N: usize>(list: [&str; N]) -> [Option<String>; N] {
+    list.map(|s| Some(s.to_owned()))
+}
+
+impl Default for Names {
+    /// The names in `config/tbac.dbc`.
+    fn default() -> Names {
+        Names {
+            encoder: names([
+                "Encoder",
+                "Position",
+                "Velocity",
+                "EncoderStatus",
+                "EncoderCounter",
+            ]),
+            force: names(["Force", "Force", "ForceStatus", "ForceCounter"]),
+            force_b: None,
+            torque: names(["TorqueCommand", "Torque", "Enable", "TorqueCounter"]),
+            status: names(["Status", "State", "FaultCode", "Cycle"]),
+            telemetry: Some(names([
+                "Telemetry",
+                "ProxyPosition",
+                "TauStar",
+                "Saturated",
+            ])),
+        }
+    }
+}
+
+/// Why a DBC could not give the layouts.
+#[derive(Debug, thiserror::Error)]
+pub enum DbcError {
+    /// The file is not valid DBC.
+    #[error("not a valid DBC file: {0}")]
+    Parse(String),
+    /// A named message is not in the file.
+    #[error("no message {0:?} in the DBC")]
+    NoMessage(String),
+    /// A named signal is not in its message.
+    #[error("no signal {signal:?} in message {message:?}")]
+    NoSignal {
+        /// Message.
+        message: String,
+        /// Signal.
+        signal: String,
+    },
+    /// A required name is missing.
+    #[error("{0}: a message or signal name is required")]
+    Missing(&'static str),
+}
+
+/// The layouts `names` select from the DBC `text`; the SYNC id is left to
+/// the caller (DBC files rarely describe it).
+pub fn layouts(text: &str, names: &Names, sync: Option<FrameId>) -> Result<Layouts, DbcError> {
+    let dbc = Dbc::try_from(text).map_err(|e| DbcError::Parse(format!("{e:?}")))?;
+    let find = |what: &'static str,
+                list: &[Option<String>]|
+     -> Result<(Message, MessageId, Vec<Option<Signal>>), DbcError> {
+        let name = list
+            .first()
+            .cloned()
+            .flatten()
+            .ok_or(DbcError::Missing(what))?;
+        let m = dbc
+            .messages
+            .iter()
+            .find(|m| m.name == name)
+            .ok_or_else(|| DbcError::NoMessage(name.clone()))?;
+        let id = match m.id {
+            MessageId::Standard(id) => FrameId::standard(u32::from(id)),
+            MessageId::Extended(id) => FrameId { id, extended: true },
+        };
+        let msg = Message {
+            id,
+            len: u8::try_from(m.size).unwrap_or(u8::MAX),
+        };
+        let signals = list[1..]
+            .iter()
+            .map(|sig| {
+                sig.as_ref()
+                    .map(|s| {
+                        let found = m.signals.iter().find(|x| &x.name == s).ok_or_else(|| {
+                            DbcError::NoSignal {
+                                message: name.clone(),
+                                signal: s.clone(),
+                            }
+                        })?;
+                        Ok(convert(&dbc, m.id, found))
+                    })
+                    .transpose()
+            })
+            .collect::<Result<Vec<_>, DbcError>>()?;
+        Ok((msg, m.id, signals))
+    };
+    let required = |what, s: Option<Signal>| s.ok_or(DbcError::Missing(what));
+
+    let (msg, _, s) = find("encoder", &names.encoder)?;
+    let encoder = EncoderLayout {
+        msg,
+        position: required("encoder.position", s[0])?,
+        velocity: s[1],
+        status: s[2],
+        counter: s[3],
+    };
+    let part = |what, list: &[Option<String>]| -> Result<ForcePart, DbcError> {
+        let (msg, _, s) = find(what, list)?;
+        Ok(ForcePart {
+            msg,
+            force: s[0],
+            status: s[1],
+            counter: s[2],
+        })
+    };
+    let force = ForceLayout {
+        a: part("force", &names.force)?,
+        b: names
+            .force_b
+            .as_ref()
+            .map(|b| part("force_b", b))
+            .transpose()?,
+    };
+    let (msg, _, s) = find("torque", &names.torque)?;
+    let torque = TorqueLayout {
+        msg,
+        torque: required("torque.torque", s[0])?,
+        enable: s[1],
+        counter: s[2],
+    };
+    let (msg, _, s) = find("status", &names.status)?;
+    let status = StatusLayout {
+        msg,
+        state: required("status.state", s[0])?,
+        fault_code: required("status.fault_code", s[1])?,
+        cycle: required("status.cycle", s[2])?,
+    };
+    let telemetry = names
+        .telemetry
+        .as_ref()
+        .map(|t| -> Result<TelemetryLayout, DbcError> {
+            let (msg, _, s) = find("telemetry", t)?;
+            Ok(TelemetryLayout {
+                msg,
+                q_x: required("telemetry.q_x", s[0])?,
+                tau_star: required("telemetry.tau_star", s[1])?,
+                saturated: required("telemetry.saturated", s[2])?,
+            })
+        })
+        .transpose()?;
+    Ok(Layouts {
+        encoder,
+        force,
+        torque,
+        status,
+        telemetry,
+        sync,
+    })
+}
+
+fn number(v: &NumericValue) -> f64 {
+    match v {
+        NumericValue::Uint(u) => *u as f64,
+        NumericValue::Int(i) => *i as f64,
+        NumericValue::Double(d) => *d,
+    }
+}
+
+/// A DBC signal as a [`Signal`]. DBC writes "no range" as [0|0].
+fn convert(dbc: &Dbc, id: MessageId, s: &can_dbc::Signal) -> Signal {
+    let kind = match (
+        dbc.extended_value_type_for_signal(id, &s.name),
+        &s.value_type,
+    ) {
+        (Some(SignalExtendedValueType::IEEEfloat32Bit), _) => Kind::Float32,
+        (Some(SignalExtendedValueType::IEEEdouble64bit), _) => Kind::Float64,
+        (_, ValueType::Signed) => Kind::Signed,
+        (_, ValueType::Unsigned) => Kind::Unsigned,
+    };
+    let (min, max) = (number(&s.min), number(&s.max));
+    let (min, max) = if min == 0.0 && max == 0.0 {
+        (f64::NEG_INFINITY, f64::INFINITY)
+    } else {
+        (min, max)
+    };
+    Signal {
+        start_bit: u16::try_from(s.start_bit).unwrap_or(u16::MAX),
+        length: u8::try_from(s.size).unwrap_or(u8::MAX),
+        order: match s.byte_order {
+            can_dbc::ByteOrder::LittleEndian => ByteOrder::Intel,
+            can_dbc::ByteOrder::BigEndian => ByteOrder::Motorola,
+        },
+        kind,
+        scale: s.factor,
+        offset: s.offset,
+        min,
+        max,
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn the_shipped_dbc_is_the_built_in_default() {
+        let default = Layouts::default_fd();
+        let from_dbc = layouts(SHIPPED, &Names::default(), default.sync).unwrap();
+        assert_eq!(from_dbc, default);
+    }
+
+    #[test]
+    fn missing_names_are_reported() {
+        let mut n = Names::default();
+        n.torque[0] = Some("Nope".into());
+        assert!(matches!(layouts(SHIPPED, &n, None), Err(DbcError::NoMessage(m)) if m == "Nope"));
+        let mut n = Names::default();
+        n.encoder[1] = Some("Pos".into());
+        assert!(matches!(
+            layouts(SHIPPED, &n, None),
+            Err(DbcError::NoSignal { .. })
+        ));
+        assert!(matches!(
+            layouts("garbage", &Names::default(), None),
+            Err(DbcError::Parse(_))
+        ));
+    }
+}

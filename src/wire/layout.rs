@@ -1,0 +1,634 @@
+//! The messages the daemon exchanges, each a set of [`Signal`]s in a frame
+//! of fixed length, and the built-in default layout (`config/tbac.dbc`).
+//!
+//! The default is CAN FD with 16-byte frames so that position, force and
+//! torque cross the bus as binary64, unrounded: a lock-step run over the
+//! bus is then bit for bit the offline simulation. A classic-CAN drive
+//! brings its own layout (a DBC file or a `[frames]` table).
+
+use super::signal::{Kind, Signal};
+use super::{Frame, FrameId, MAX_PAYLOAD, WireError};
+
+/// A frame's identifier and payload length.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub struct Message {
+    /// Identifier.
+    pub id: FrameId,
+    /// Payload length [bytes]: 0 … 8 on classic CAN, up to 64 on FD.
+    pub len: u8,
+}
+
+impl Message {
+    /// The payload of `frame` if it is this message with the right length.
+    fn payload<'a>(&self, frame: &'a Frame) -> Result<&'a [u8], WireError> {
+        if frame.id != self.id {
+            return Err(WireError::UnknownId(frame.id));
+        }
+        let data = frame.payload();
+        if data.len() != usize::from(self.len) {
+            return Err(WireError::WrongLength {
+                id: self.id,
+                expected: self.len,
+                got: data.len(),
+            });
+        }
+        Ok(data)
+    }
+
+    /// A zeroed payload buffer of this message's length, and the frame
+    /// built from it by `fill`.
+    fn build(
+        &self,
+        fill: impl FnOnce(&mut [u8]) -> Result<(), WireError>,
+    ) -> Result<Frame, WireError> {
+        let mut data = [0u8; MAX_PAYLOAD];
+        let payload = &mut data[..usize::from(self.len).min(MAX_PAYLOAD)];
+        fill(payload)?;
+        Frame::new(self.id, payload).ok_or(WireError::WrongLength {
+            id: self.id,
+            expected: self.len,
+            got: usize::from(self.len),
+        })
+    }
+}
+
+/// Encoder sample (servo → daemon).
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct EncoderSample {
+    /// Joint position [rad].
+    pub position_rad: f64,
+    /// Joint velocity [rad/s], if the layout has it.
+    pub velocity_rad_s: Option<f64>,
+    /// Status / fault bits (0 without a status signal).
+    pub status: u64,
+    /// Rolling counter, if the layout has one.
+    pub counter: Option<u64>,
+}
+
+/// Layout of the encoder frame.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct EncoderLayout {
+    /// The frame.
+    pub msg: Message,
+    /// Position [rad].
+    pub position: Signal,
+    /// Velocity [rad/s].
+    pub velocity: Option<Signal>,
+    /// Status bits.
+    pub status: Option<Signal>,
+    /// Rolling counter.
+    pub counter: Option<Signal>,
+}
+
+impl EncoderLayout {
+    /// Decodes an encoder frame (counters are checked by a [`Sequence`]).
+    pub fn decode(&self, frame: &Frame) -> Result<EncoderSample, WireError> {
+        let d = self.msg.payload(frame)?;
+        Ok(EncoderSample {
+            position_rad: self.position.decode("encoder.position", d)?,
+            velocity_rad_s: self
+                .velocity
+                .map(|s| s.decode("encoder.velocity", d))
+                .transpose()?,
+            status: self.status.map_or(0, |s| s.decode_raw(d)),
+            counter: self.counter.map(|s| s.decode_raw(d)),
+        })
+    }
+
+    /// Encodes a sample (the simulated servo's side).
+    pub fn encode(&self, s: &EncoderSample) -> Result<Frame, WireError> {
+        self.msg.build(|d| {
+            self.position
+                .encode("encoder.position", d, s.position_rad)?;
+            if let (Some(sig), Some(v)) = (self.velocity, s.velocity_rad_s) {
+                sig.encode("encoder.velocity", d, v)?;
+            }
+            put_raw(self.status, d, s.status);
+            put_raw(self.counter, d, s.counter.unwrap_or(0));
+            Ok(())
+        })
+    }
+}
+
+/// Force sample (sensor → daemon).
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct ForceSample {
+    /// Force/torque along the joint axis [Nm].
+    pub force_nm: f64,
+    /// Status bits, e.g. saturation (0 without a status signal).
+    pub status: u64,
+    /// Rolling counter, if the layout has one.
+    pub counter: Option<u64>,
+}
+
+/// One frame of a force sample.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct ForcePart {
+    /// The frame.
+    pub msg: Message,
+    /// The force [Nm], in exactly one part.
+    pub force: Option<Signal>,
+    /// Status bits.
+    pub status: Option<Signal>,
+    /// Rolling counter; required in both parts of a split sample.
+    pub counter: Option<Signal>,
+}
+
+/// Layout of the force sample: one frame, or two (A and B) with matching
+/// counters, as sensors that send a sample in two frames do.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct ForceLayout {
+    /// Frame A.
+    pub a: ForcePart,
+    /// Frame B, for a split sample.
+    pub b: Option<ForcePart>,
+}
+
+impl ForceLayout {
+    /// The identifiers of the force frames.
+    pub fn ids(&self) -> impl Iterator<Item = FrameId> {
+        [Some(self.a.msg.id), self.b.map(|b| b.msg.id)]
+            .into_iter()
+            .flatten()
+    }
+
+    /// Decodes the part of a sample in `frame`; a sample in one frame is
+    /// whole at once. [`Assembler`](ForceAssembler) joins split samples.
+    fn decode_part(
+        part: &ForcePart,
+        frame: &Frame,
+    ) -> Result<(Option<f64>, u64, Option<u64>), WireError> {
+        let d = part.msg.payload(frame)?;
+        Ok((
+            part.force.map(|s| s.decode("force.force", d)).transpose()?,
+            part.status.map_or(0, |s| s.decode_raw(d)),
+            part.counter.map(|s| s.decode_raw(d)),
+        ))
+    }
+
+    /// Encodes a sample as one or two frames (the simulated sensor's side).
+    pub fn encode(&self, s: &ForceSample) -> Result<(Frame, Option<Frame>), WireError> {
+        let encode = |part: &ForcePart| {
+            part.msg.build(|d| {
+                if let Some(sig) = part.force {
+                    sig.encode("force.force", d, s.force_nm)?;
+                }
+                put_raw(part.status, d, s.status);
+                put_raw(part.counter, d, s.counter.unwrap_or(0));
+                Ok(())
+            })
+        };
+        Ok((encode(&self.a)?, self.b.as_ref().map(encode).transpose()?))
+    }
+}
+
+/// Joins the halves of a split force sample; passes whole ones through.
+#[derive(Clone, Copy, Debug, Default, PartialEq)]
+pub struct ForceAssembler {
+    /// The first half seen: (which part, force, status, counter).
+    pending: Option<(bool, Option<f64>, u64, u64)>,
+}
+
+impl ForceAssembler {
+    /// Feeds one force frame; returns a sample once it is whole.
+    pub fn feed(
+        &mut self,
+        layout: &ForceLayout,
+        frame: &Frame,
+    ) -> Result<Option<ForceSample>, WireError> {
+        let Some(b) = &layout.b else {
+            let (force, status, counter) = ForceLayout::decode_part(&layout.a, frame)?;
+            return Ok(force.map(|force_nm| ForceSample {
+                force_nm,
+                status,
+                counter,
+            }));
+        };
+        let is_b = frame.id == b.msg.id;
+        let (force, status, counter) =
+            ForceLayout::decode_part(if is_b { b } else { &layout.a }, frame)?;
+        let counter = counter.unwrap_or(0);
+        match self.pending.take() {
+            Some((first_is_b, f0, s0, c0)) if first_is_b != is_b => {
+                if c0 != counter {
+                    self.pending = Some((is_b, force, status, counter));
+                    return Err(WireError::Unmatched {
+                        id: frame.id,
+                        counter,
+                        first: c0,
+                    });
+                }
+                Ok(f0.or(force).map(|force_nm| ForceSample {
+                    force_nm,
+                    status: s0 | status,
+                    counter: Some(counter),
+                }))
+            }
+            _ => {
+                self.pending = Some((is_b, force, status, counter));
+                Ok(None)
+            }
+        }
+    }
+}
+
+/// Torque command (daemon → servo).
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct TorqueCommand {
+    /// Torque [Nm].
+    pub torque_nm: f64,
+    /// Drive enable bit.
+    pub enable: bool,
+    /// Rolling counter.
+    pub counter: u64,
+}
+
+/// Layout of the torque command.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct TorqueLayout {
+    /// The frame.
+    pub msg: Message,
+    /// Torque [Nm].
+    pub torque: Signal,
+    /// Enable bit.
+    pub enable: Option<Signal>,
+    /// Rolling counter.
+    pub counter: Option<Signal>,
+}
+
+impl TorqueLayout {
+    /// Encodes a command. The torque saturates at the signal's raw range;
+    /// a non-finite torque is refused.
+    pub fn encode(&self, c: &TorqueCommand) -> Result<Frame, WireError> {
+        self.msg.build(|d| {
+            self.torque.encode("torque.torque", d, c.torque_nm)?;
+            put_raw(self.enable, d, u64::from(c.enable));
+            put_raw(self.counter, d, c.counter);
+            Ok(())
+        })
+    }
+
+    /// Decodes a command (the simulated drive's side).
+    pub fn decode(&self, frame: &Frame) -> Result<TorqueCommand, WireError> {
+        let d = self.msg.payload(frame)?;
+        Ok(TorqueCommand {
+            torque_nm: self.torque.decode("torque.torque", d)?,
+            enable: self.enable.is_none_or(|s| s.decode_raw(d) != 0),
+            counter: self.counter.map_or(0, |s| s.decode_raw(d)),
+        })
+    }
+}
+
+/// The daemon's state as it reports it.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum DaemonState {
+    /// Waiting for fresh inputs.
+    Starting = 0,
+    /// Closing the loop.
+    Running = 1,
+    /// A fault is latched; zero torque.
+    Fault = 2,
+    /// Shut down; zero torque.
+    Stopped = 3,
+}
+
+impl DaemonState {
+    fn from_raw(raw: u64) -> Option<DaemonState> {
+        [
+            DaemonState::Starting,
+            DaemonState::Running,
+            DaemonState::Fault,
+            DaemonState::Stopped,
+        ]
+        .into_iter()
+        .find(|s| *s as u64 == raw)
+    }
+}
+
+/// Status / heartbeat (daemon → bus).
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub struct Status {
+    /// State.
+    pub state: DaemonState,
+    /// Fault code (0 for none).
+    pub fault_code: u8,
+    /// Cycle counter.
+    pub cycle: u32,
+}
+
+/// Layout of the status frame.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct StatusLayout {
+    /// The frame.
+    pub msg: Message,
+    /// State.
+    pub state: Signal,
+    /// Fault code.
+    pub fault_code: Signal,
+    /// Cycle counter.
+    pub cycle: Signal,
+}
+
+impl StatusLayout {
+    /// Encodes a status frame.
+    pub fn encode(&self, s: &Status) -> Result<Frame, WireError> {
+        self.msg.build(|d| {
+            self.state.encode_raw(d, s.state as u64);
+            self.fault_code.encode_raw(d, u64::from(s.fault_code));
+            self.cycle.encode_raw(d, u64::from(s.cycle));
+            Ok(())
+        })
+    }
+
+    /// Decodes a status frame.
+    pub fn decode(&self, frame: &Frame) -> Result<Status, WireError> {
+        let d = self.msg.payload(frame)?;
+        let raw = self.state.decode_raw(d);
+        Ok(Status {
+            state: DaemonState::from_raw(raw).ok_or(WireError::OutOfRange {
+                signal: "status.state",
+                value: raw as f64,
+                min: 0.0,
+                max: 3.0,
+            })?,
+            fault_code: self.fault_code.decode_raw(d) as u8,
+            cycle: self.cycle.decode_raw(d) as u32,
+        })
+    }
+}
+
+/// Telemetry (daemon → bus, decimated).
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct Telemetry {
+    /// q_x [rad].
+    pub q_x: f64,
+    /// τ* [Nm].
+    pub tau_star: f64,
+    /// Whether τ was saturated.
+    pub saturated: bool,
+}
+
+/// Layout of the telemetry frame.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct TelemetryLayout {
+    /// The frame.
+    pub msg: Message,
+    /// q_x [rad].
+    pub q_x: Signal,
+    /// τ* [Nm].
+    pub tau_star: Signal,
+    /// Saturation flag.
+    pub saturated: Signal,
+}
+
+impl TelemetryLayout {
+    /// Encodes a telemetry frame; τ* saturates at the signal's range.
+    pub fn encode(&self, t: &Telemetry) -> Result<Frame, WireError> {
+        self.msg.build(|d| {
+            self.q_x.encode("telemetry.q_x", d, t.q_x)?;
+            self.tau_star.encode("telemetry.tau_star", d, t.tau_star)?;
+            self.saturated.encode_raw(d, u64::from(t.saturated));
+            Ok(())
+        })
+    }
+
+    /// Decodes a telemetry frame.
+    pub fn decode(&self, frame: &Frame) -> Result<Telemetry, WireError> {
+        let d = self.msg.payload(frame)?;
+        Ok(Telemetry {
+            q_x: self.q_x.decode("telemetry.q_x", d)?,
+            tau_star: self.tau_star.decode("telemetry.tau_star", d)?,
+            saturated: self.saturated.decode_raw(d) != 0,
+        })
+    }
+}
+
+fn put_raw(signal: Option<Signal>, data: &mut [u8], raw: u64) {
+    if let Some(s) = signal {
+        s.encode_raw(data, raw);
+    }
+}
+
+/// A message, its name and its named signals.
+pub type NamedMessage = (&'static str, Message, Vec<(&'static str, Signal)>);
+
+/// Every message of one joint's bus.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct Layouts {
+    /// Encoder (servo → daemon).
+    pub encoder: EncoderLayout,
+    /// Force sensor (sensor → daemon).
+    pub force: ForceLayout,
+    /// Torque command (daemon → servo).
+    pub torque: TorqueLayout,
+    /// Status / heartbeat (daemon → bus).
+    pub status: StatusLayout,
+    /// Telemetry (daemon → bus), if wanted.
+    pub telemetry: Option<TelemetryLayout>,
+    /// SYNC sent by the daemon to trigger a cycle (as CANopen's 0x080).
+    pub sync: Option<FrameId>,
+}
+
+impl Layouts {
+    /// The built-in default, identical to `config/tbac.dbc`: CAN FD,
+    /// little-endian, binary64 values, 8-bit rolling counters.
+    pub fn default_fd() -> Layouts {
+        let u8_at = |bit| Signal::plain(bit, 8, Kind::Unsigned);
+        let f64_at = |bit| Signal::plain(bit, 64, Kind::Float64);
+        let msg = |id, len| Message {
+            id: FrameId::standard(id),
+            len,
+        };
+        Layouts {
+            encoder: EncoderLayout {
+                msg: msg(0x110, 16),
+                position: f64_at(0).with_range(-1000.0, 1000.0),
+                velocity: Some(Signal::plain(64, 32, Kind::Float32).with_range(-1000.0, 1000.0)),
+                status: Some(u8_at(96)),
+                counter: Some(u8_at(104)),
+            },
+            force: ForceLayout {
+                a: ForcePart {
+                    msg: msg(0x120, 16),
+                    force: Some(f64_at(0).with_range(-10000.0, 10000.0)),
+                    status: Some(u8_at(64)),
+                    counter: Some(u8_at(72)),
+                },
+                b: None,
+            },
+            torque: TorqueLayout {
+                msg: msg(0x130, 16),
+                torque: f64_at(0).with_range(-10000.0, 10000.0),
+                enable: Some(Signal::plain(64, 1, Kind::Unsigned)),
+                counter: Some(u8_at(72)),
+            },
+            status: StatusLayout {
+                msg: msg(0x140, 8),
+                state: u8_at(0),
+                fault_code: u8_at(8),
+                cycle: Signal::plain(16, 32, Kind::Unsigned),
+            },
+            telemetry: Some(TelemetryLayout {
+                msg: msg(0x150, 16),
+                q_x: f64_at(0),
+                tau_star: Signal::plain(64, 32, Kind::Float32),
+                saturated: Signal::plain(96, 1, Kind::Unsigned),
+            }),
+            sync: Some(FrameId::standard(0x080)),
+        }
+    }
+
+    /// Every message with its name, for checks over the whole bus.
+    pub fn messages(&self) -> Vec<NamedMessage> {
+        let opt = |name, s: Option<Signal>| s.map(|s| (name, s));
+        let e = &self.encoder;
+        let mut out = vec![(
+            "encoder",
+            e.msg,
+            [
+                Some(("position", e.position)),
+                opt("velocity", e.velocity),
+                opt("status", e.status),
+                opt("counter", e.counter),
+            ]
+            .into_iter()
+            .flatten()
+            .collect(),
+        )];
+        for (name, part) in [("force", Some(self.force.a)), ("force_b", self.force.b)] {
+            if let Some(p) = part {
+                let signals = [
+                    opt("force", p.force),
+                    opt("status", p.status),
+                    opt("counter", p.counter),
+                ];
+                out.push((name, p.msg, signals.into_iter().flatten().collect()));
+            }
+        }
+        let t = &self.torque;
+        out.push((
+            "torque",
+            t.msg,
+            [
+                Some(("torque", t.torque)),
+                opt("enable", t.enable),
+                opt("counter", t.counter),
+            ]
+            .into_iter()
+            .flatten()
+            .collect(),
+        ));
+        let s = &self.status;
+        out.push((
+            "status",
+            s.msg,
+            vec![
+                ("state", s.state),
+                ("fault_code", s.fault_code),
+                ("cycle", s.cycle),
+            ],
+        ));
+        if let Some(t) = &self.telemetry {
+            out.push((
+                "telemetry",
+                t.msg,
+                vec![
+                    ("q_x", t.q_x),
+                    ("tau_star", t.tau_star),
+                    ("saturated", t.saturated),
+                ],
+            ));
+        }
+        out
+    }
+}
+
+/// Checks a rolling counter of `bits` bits: it must advance. A jump of
+/// more than one means frames were lost (reported, accepted); no advance
+/// is a repeat, a step back (more than half the range) a stale frame.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
+pub struct Sequence {
+    last: Option<u64>,
+}
+
+impl Sequence {
+    /// Accepts `counter` of frame `id`, returning how many frames were
+    /// lost since the last one.
+    pub fn accept(&mut self, id: FrameId, counter: u64, bits: u8) -> Result<u64, WireError> {
+        let modulus = 1u128 << bits.clamp(1, 64);
+        let Some(last) = self.last else {
+            self.last = Some(counter);
+            return Ok(0);
+        };
+        let ahead = ((u128::from(counter) + modulus - u128::from(last) % modulus) % modulus) as u64;
+        if ahead == 0 {
+            return Err(WireError::Repeated { id, counter });
+        }
+        if u128::from(ahead) > modulus / 2 {
+            return Err(WireError::Stale { id, counter, last });
+        }
+        self.last = Some(counter);
+        Ok(ahead - 1)
+    }
+
+    /// Forgets the last counter (after a fault reset).
+    pub fn reset(&mut self) {
+        self.last = None;
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn sequences() {
+        let id = FrameId::standard(1);
+        let mut s = Sequence::default();
+        assert_eq!(s.accept(id, 254, 8), Ok(0));
+        assert_eq!(s.accept(id, 255, 8), Ok(0));
+        assert_eq!(s.accept(id, 0, 8), Ok(0));
+        assert_eq!(s.accept(id, 3, 8), Ok(2));
+        assert_eq!(
+            s.accept(id, 3, 8),
+            Err(WireError::Repeated { id, counter: 3 })
+        );
+        assert_eq!(
+            s.accept(id, 1, 8),
+            Err(WireError::Stale {
+                id,
+                counter: 1,
+                last: 3
+            })
+        );
+        s.reset();
+        assert_eq!(s.accept(id, 1, 8), Ok(0));
+    }
+
+    #[test]
+    fn split_force_samples_are_joined_by_counter() {
+        let mut layout = Layouts::default_fd().force;
+        let mut b = layout.a;
+        b.msg.id = FrameId::standard(0x121);
+        b.force = None;
+        layout.b = Some(b);
+        let sample = |c| ForceSample {
+            force_nm: 1.5,
+            status: 0,
+            counter: Some(c),
+        };
+        let (fa, fb) = layout.encode(&sample(7)).unwrap();
+        let mut asm = ForceAssembler::default();
+        assert_eq!(asm.feed(&layout, &fa), Ok(None));
+        assert_eq!(asm.feed(&layout, &fb.unwrap()), Ok(Some(sample(7))));
+        // B of another sample: refused, and it waits for its own A.
+        let (fa8, fb8) = layout.encode(&sample(8)).unwrap();
+        let (fa9, _) = layout.encode(&sample(9)).unwrap();
+        assert_eq!(asm.feed(&layout, &fa9), Ok(None));
+        assert!(matches!(
+            asm.feed(&layout, &fb8.unwrap()),
+            Err(WireError::Unmatched { .. })
+        ));
+        assert_eq!(asm.feed(&layout, &fa8), Ok(Some(sample(8))));
+    }
+}

@@ -1,0 +1,147 @@
+//! The CAN wire format: bytes ⇄ typed samples, with layouts described by
+//! data ([`Signal`]s placed in messages), not by code.
+//!
+//! Pure: no I/O, no clock, no allocation. A frame is decoded into a typed
+//! sample or refused with a [`WireError`]; nothing of a refused frame goes
+//! further. Each message is both decodable and encodable, so the daemon
+//! and the simulated drive share one description of the bus.
+
+pub mod dbc;
+mod layout;
+mod signal;
+
+pub use layout::{
+    DaemonState, EncoderLayout, EncoderSample, ForceAssembler, ForceLayout, ForcePart, ForceSample,
+    Layouts, Message, Sequence, Status, StatusLayout, Telemetry, TelemetryLayout, TorqueCommand,
+    TorqueLayout,
+};
+pub use signal::{ByteOrder, Kind, Signal};
+
+/// Largest payload: CAN FD.
+pub const MAX_PAYLOAD: usize = 64;
+
+/// A CAN identifier.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Hash, PartialOrd, Ord)]
+pub struct FrameId {
+    /// 11-bit (standard) or 29-bit (extended) identifier.
+    pub id: u32,
+    /// Whether it is a 29-bit identifier.
+    pub extended: bool,
+}
+
+impl FrameId {
+    /// A standard (11-bit) identifier.
+    pub const fn standard(id: u32) -> FrameId {
+        FrameId {
+            id,
+            extended: false,
+        }
+    }
+
+    /// Whether the identifier fits its width.
+    pub fn is_valid(&self) -> bool {
+        self.id <= if self.extended { 0x1FFF_FFFF } else { 0x7FF }
+    }
+}
+
+impl std::fmt::Display for FrameId {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        if self.extended {
+            write!(f, "0x{:08X}", self.id)
+        } else {
+            write!(f, "0x{:03X}", self.id)
+        }
+    }
+}
+
+/// One frame: an identifier and up to 64 bytes of payload, held inline.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub struct Frame {
+    /// Identifier.
+    pub id: FrameId,
+    len: u8,
+    data: [u8; MAX_PAYLOAD],
+}
+
+impl Frame {
+    /// A frame with `payload`; `None` if it is longer than 64 bytes.
+    pub fn new(id: FrameId, payload: &[u8]) -> Option<Frame> {
+        let mut data = [0u8; MAX_PAYLOAD];
+        data.get_mut(..payload.len())?.copy_from_slice(payload);
+        Some(Frame {
+            id,
+            len: payload.len() as u8,
+            data,
+        })
+    }
+
+    /// The payload.
+    pub fn payload(&self) -> &[u8] {
+        &self.data[..usize::from(self.len)]
+    }
+}
+
+/// Why a frame was refused.
+#[derive(Clone, Copy, Debug, PartialEq, thiserror::Error)]
+pub enum WireError {
+    /// The identifier belongs to no configured message.
+    #[error("frame {0}: not a configured message")]
+    UnknownId(FrameId),
+    /// The payload length differs from the layout's.
+    #[error("frame {id}: {got} bytes, expected {expected}")]
+    WrongLength {
+        /// Identifier.
+        id: FrameId,
+        /// Layout's length.
+        expected: u8,
+        /// Received length.
+        got: usize,
+    },
+    /// The rolling counter did not advance.
+    #[error("frame {id}: counter {counter} repeated")]
+    Repeated {
+        /// Identifier.
+        id: FrameId,
+        /// The counter.
+        counter: u64,
+    },
+    /// The rolling counter went backwards: an old frame.
+    #[error("frame {id}: counter {counter} is older than {last}")]
+    Stale {
+        /// Identifier.
+        id: FrameId,
+        /// The counter received.
+        counter: u64,
+        /// The last accepted.
+        last: u64,
+    },
+    /// The two halves of a split sample carry different counters.
+    #[error("frame {id}: counter {counter} does not match the first half's {first}")]
+    Unmatched {
+        /// Identifier of the second half.
+        id: FrameId,
+        /// Its counter.
+        counter: u64,
+        /// The first half's counter.
+        first: u64,
+    },
+    /// A value decoded to NaN or infinity, or a non-finite value was to be
+    /// encoded.
+    #[error("signal {signal}: not finite")]
+    NonFinite {
+        /// The signal.
+        signal: &'static str,
+    },
+    /// A value outside the signal's valid range.
+    #[error("signal {signal}: {value} outside [{min}, {max}]")]
+    OutOfRange {
+        /// The signal.
+        signal: &'static str,
+        /// The physical value.
+        value: f64,
+        /// Range.
+        min: f64,
+        /// Range.
+        max: f64,
+    },
+}

@@ -1,0 +1,318 @@
+//! One signal in a CAN payload, as a DBC file describes it: where its bits
+//! are, how they encode a number, and how that number maps to a physical
+//! value. Decoding and encoding touch only the payload slice; nothing is
+//! allocated.
+
+use super::WireError;
+
+/// Bit numbering and byte order, as DBC's `@1` and `@0`.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum ByteOrder {
+    /// Little-endian (`@1`): `start_bit` is the least significant bit, and
+    /// the value runs up through the payload.
+    Intel,
+    /// Big-endian (`@0`): `start_bit` is the most significant bit in DBC's
+    /// sawtooth numbering (bit 7 of byte 0 is 7, bit 0 of byte 1 is 8, …).
+    Motorola,
+}
+
+/// How the raw bits encode a number.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Kind {
+    /// Unsigned integer of `length` bits.
+    Unsigned,
+    /// Two's-complement integer of `length` bits.
+    Signed,
+    /// IEEE 754 binary32; `length` must be 32.
+    Float32,
+    /// IEEE 754 binary64; `length` must be 64.
+    Float64,
+}
+
+/// A signal: physical = raw · scale + offset, valid on [min, max].
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct Signal {
+    /// DBC start bit (see [`ByteOrder`]).
+    pub start_bit: u16,
+    /// Bits, 1 … 64.
+    pub length: u8,
+    /// Byte order.
+    pub order: ByteOrder,
+    /// Encoding of the raw value.
+    pub kind: Kind,
+    /// Scale (DBC factor).
+    pub scale: f64,
+    /// Offset.
+    pub offset: f64,
+    /// Smallest valid physical value (−∞ for none).
+    pub min: f64,
+    /// Largest valid physical value (+∞ for none).
+    pub max: f64,
+}
+
+impl Signal {
+    /// An Intel-order signal with no range, scale 1 and offset 0.
+    pub const fn plain(start_bit: u16, length: u8, kind: Kind) -> Signal {
+        Signal {
+            start_bit,
+            length,
+            order: ByteOrder::Intel,
+            kind,
+            scale: 1.0,
+            offset: 0.0,
+            min: f64::NEG_INFINITY,
+            max: f64::INFINITY,
+        }
+    }
+
+    /// The same signal valid only on [min, max].
+    pub const fn with_range(self, min: f64, max: f64) -> Signal {
+        Signal { min, max, ..self }
+    }
+
+    /// Bits to walk: the length, never more than a u64 holds (a longer
+    /// signal does not [`fit`](Self::fits), but must not panic either).
+    fn bits(&self) -> u32 {
+        u32::from(self.length).min(64)
+    }
+
+    /// All-ones in the signal's low `bits()` bits.
+    fn ones(&self) -> u64 {
+        u64::MAX.checked_shr(64 - self.bits()).unwrap_or(0)
+    }
+
+    /// The payload bit (byte · 8 + bit, LSB 0) of each signal bit, from the
+    /// least significant; `None` where the signal leaves a payload of
+    /// `len` bytes.
+    fn position(&self, i: u32, len: usize) -> Option<usize> {
+        let n = self.bits();
+        let start = u32::from(self.start_bit);
+        let pos = match self.order {
+            ByteOrder::Intel => start + i,
+            ByteOrder::Motorola => {
+                // Walk from the MSB (at start) down to bit i from the LSB:
+                // within a byte towards bit 0, then on to bit 7 of the next.
+                let from_msb = n - 1 - i;
+                let (byte, bit) = (start / 8, start % 8);
+                let k = from_msb as i64 - bit as i64;
+                if k <= 0 {
+                    byte * 8 + (bit - from_msb)
+                } else {
+                    let k = k as u32;
+                    let next = byte + k.div_ceil(8);
+                    next * 8 + (8 - (k - 1) % 8 - 1)
+                }
+            }
+        } as usize;
+        (pos < len * 8).then_some(pos)
+    }
+
+    /// Whether every bit lies inside a payload of `len` bytes, and the kind
+    /// and length agree.
+    pub fn fits(&self, len: usize) -> bool {
+        let kind_ok = match self.kind {
+            Kind::Float32 => self.length == 32,
+            Kind::Float64 => self.length == 64,
+            Kind::Unsigned | Kind::Signed => (1..=64).contains(&self.length),
+        };
+        kind_ok && (0..self.bits()).all(|i| self.position(i, len).is_some())
+    }
+
+    /// The payload bits the signal occupies, as a mask over 64 bytes.
+    pub fn mask(&self, len: usize) -> [u64; 8] {
+        let mut mask = [0u64; 8];
+        for i in 0..self.bits() {
+            if let Some(p) = self.position(i, len.min(64)) {
+                mask[p / 64] |= 1 << (p % 64);
+            }
+        }
+        mask
+    }
+
+    /// The raw bits of the signal in `data`.
+    fn get(&self, data: &[u8]) -> u64 {
+        (0..self.bits()).fold(0u64, |raw, i| match self.position(i, data.len()) {
+            Some(p) if data[p / 8] & (1 << (p % 8)) != 0 => raw | (1 << i),
+            _ => raw,
+        })
+    }
+
+    /// Writes the raw bits of the signal into `data`.
+    fn put(&self, data: &mut [u8], raw: u64) {
+        for i in 0..self.bits() {
+            if let Some(p) = self.position(i, data.len()) {
+                if raw & (1 << i) != 0 {
+                    data[p / 8] |= 1 << (p % 8);
+                } else {
+                    data[p / 8] &= !(1 << (p % 8));
+                }
+            }
+        }
+    }
+
+    /// The raw integer range of the signal (for integer kinds).
+    fn raw_range(&self) -> (f64, f64) {
+        let n = self.bits() as i32;
+        match self.kind {
+            Kind::Unsigned => (0.0, 2f64.powi(n) - 1.0),
+            Kind::Signed => (-(2f64.powi(n - 1)), 2f64.powi(n - 1) - 1.0),
+            Kind::Float32 => (-f64::from(f32::MAX), f64::from(f32::MAX)),
+            Kind::Float64 => (f64::MIN, f64::MAX),
+        }
+    }
+
+    /// The physical value in `data`; the signal must [`fit`](Self::fits).
+    /// A non-finite value or one outside [min, max] is an error naming
+    /// `name`.
+    pub fn decode(&self, name: &'static str, data: &[u8]) -> Result<f64, WireError> {
+        let raw = self.get(data);
+        let value = match self.kind {
+            Kind::Unsigned => raw as f64,
+            Kind::Signed => {
+                let shift = 64 - self.bits();
+                (raw.checked_shl(shift).unwrap_or(0) as i64)
+                    .checked_shr(shift)
+                    .unwrap_or(0) as f64
+            }
+            Kind::Float32 => f64::from(f32::from_bits(raw as u32)),
+            Kind::Float64 => f64::from_bits(raw),
+        };
+        let physical = value * self.scale + self.offset;
+        if !physical.is_finite() {
+            return Err(WireError::NonFinite { signal: name });
+        }
+        if physical < self.min || physical > self.max {
+            return Err(WireError::OutOfRange {
+                signal: name,
+                value: physical,
+                min: self.min,
+                max: self.max,
+            });
+        }
+        Ok(physical)
+    }
+
+    /// The raw integer of an integer signal (counters, status bits).
+    pub fn decode_raw(&self, data: &[u8]) -> u64 {
+        self.get(data)
+    }
+
+    /// Writes `value` into `data`. Integers are rounded and saturate at the
+    /// raw type's range, never wrap; floats saturate at their largest
+    /// finite value. A non-finite value is refused: nothing is written.
+    pub fn encode(&self, name: &'static str, data: &mut [u8], value: f64) -> Result<(), WireError> {
+        if !value.is_finite() {
+            return Err(WireError::NonFinite { signal: name });
+        }
+        let (lo, hi) = self.raw_range();
+        let raw = ((value - self.offset) / self.scale).clamp(lo, hi);
+        let bits = match self.kind {
+            Kind::Unsigned => raw.round().clamp(lo, hi) as u64,
+            Kind::Signed => {
+                let r = raw.round().clamp(lo, hi) as i64;
+                (r as u64) & self.ones()
+            }
+            Kind::Float32 => u64::from((raw as f32).to_bits()),
+            Kind::Float64 => raw.to_bits(),
+        };
+        self.put(data, bits);
+        Ok(())
+    }
+
+    /// Writes a raw integer (counters, status bits), masked to the length.
+    pub fn encode_raw(&self, data: &mut [u8], raw: u64) {
+        self.put(data, raw & self.ones());
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn motorola(start_bit: u16, length: u8) -> Signal {
+        Signal {
+            order: ByteOrder::Motorola,
+            ..Signal::plain(start_bit, length, Kind::Unsigned)
+        }
+    }
+
+    #[test]
+    fn intel_bits() {
+        // 12 bits from bit 4: the low nibble of the value in the high nibble
+        // of byte 0, the rest in byte 1.
+        let s = Signal::plain(4, 12, Kind::Unsigned);
+        let mut d = [0u8; 8];
+        s.encode_raw(&mut d, 0xABC);
+        assert_eq!(d[..2], [0xC0, 0xAB]);
+        assert_eq!(s.decode_raw(&d), 0xABC);
+    }
+
+    #[test]
+    fn motorola_bits_follow_dbc_numbering() {
+        // DBC: a 16-bit big-endian signal with start bit 7 is bytes 0..2, MSB first.
+        let s = motorola(7, 16);
+        let mut d = [0u8; 8];
+        s.encode_raw(&mut d, 0x1234);
+        assert_eq!(d[..2], [0x12, 0x34]);
+        // Start bit 3, 12 bits: the low nibble of byte 0 then byte 1.
+        let s = motorola(3, 12);
+        let mut d = [0u8; 8];
+        s.encode_raw(&mut d, 0xABC);
+        assert_eq!(d[..2], [0x0A, 0xBC]);
+        // Within one byte: start bit 5, 3 bits are bits 5..=3.
+        let s = motorola(5, 3);
+        let mut d = [0u8; 8];
+        s.encode_raw(&mut d, 0b101);
+        assert_eq!(d[0], 0b0010_1000);
+        assert!(motorola(7, 64).fits(8));
+        assert!(!motorola(7, 65).fits(16));
+        assert!(!motorola(0, 16).fits(1));
+    }
+
+    #[test]
+    fn signed_scaled_and_saturating() {
+        let s = Signal {
+            scale: 0.01,
+            offset: 1.0,
+            ..Signal::plain(0, 16, Kind::Signed)
+        };
+        let mut d = [0u8; 8];
+        s.encode("x", &mut d, -2.5).unwrap();
+        assert_eq!(s.decode("x", &d).unwrap(), -2.5);
+        s.encode("x", &mut d, 1e9).unwrap();
+        assert_eq!(s.decode_raw(&d), 0x7FFF);
+        s.encode("x", &mut d, -1e9).unwrap();
+        assert_eq!(s.decode_raw(&d), 0x8000);
+        assert!(s.encode("x", &mut d, f64::NAN).is_err());
+        assert_eq!(s.decode_raw(&d), 0x8000, "a refused value writes nothing");
+    }
+
+    #[test]
+    fn floats_round_trip_and_non_finite_is_refused() {
+        let s = Signal::plain(0, 64, Kind::Float64);
+        let mut d = [0u8; 8];
+        s.encode("q", &mut d, 0.123_456_789_012_345_67).unwrap();
+        assert_eq!(s.decode("q", &d).unwrap(), 0.123_456_789_012_345_67);
+        d = f64::NAN.to_le_bytes();
+        assert_eq!(s.decode("q", &d), Err(WireError::NonFinite { signal: "q" }));
+        let s = Signal::plain(8, 32, Kind::Float32).with_range(-10.0, 10.0);
+        let mut d = [0u8; 8];
+        s.encode("f", &mut d, 2.5).unwrap();
+        assert_eq!(d[1..5], 2.5f32.to_le_bytes());
+        s.encode("f", &mut d, 11.0).unwrap();
+        assert!(matches!(
+            s.decode("f", &d),
+            Err(WireError::OutOfRange { .. })
+        ));
+        assert!(!Signal::plain(0, 16, Kind::Float32).fits(8));
+    }
+
+    #[test]
+    fn masks_show_overlap() {
+        let a = Signal::plain(0, 12, Kind::Unsigned).mask(8);
+        let b = Signal::plain(12, 4, Kind::Unsigned).mask(8);
+        let c = motorola(7, 8).mask(8);
+        assert_eq!(a[0] & b[0], 0);
+        assert_ne!(a[0] & c[0], 0);
+    }
+}
