@@ -10,6 +10,10 @@
 //! is complete for `tbac step`, and a larger file (the daemon's, with more
 //! tables) is accepted too, its other tables left to their own readers.
 
+pub mod daemon;
+
+pub use daemon::{DaemonConfig, RawDaemon};
+
 use crate::control::{GainParams, Gains, Variant};
 use crate::sim::{RawScenario, Scenario};
 use serde::Deserialize;
@@ -131,6 +135,13 @@ pub fn load_controller(path: &Path, variant: Option<&str>) -> Result<Gains, Conf
     })
 }
 
+/// Reads the daemon's configuration file and validates it; relative paths
+/// in it (a DBC, the telemetry file) start from the file's directory.
+pub fn load_daemon(path: &Path) -> Result<DaemonConfig, ConfigError> {
+    let base = path.parent().unwrap_or(Path::new("."));
+    load(path, RawDaemon::parse, |raw| raw.validate(base))
+}
+
 /// Reads a scenario file and validates it.
 pub fn load_scenario(path: &Path) -> Result<Scenario, ConfigError> {
     load(path, RawScenario::parse, RawScenario::validate)
@@ -166,7 +177,7 @@ pub fn parse_controller(text: &str) -> Result<RawController, toml::de::Error> {
 mod tests {
     use super::*;
 
-    const PAPER: &str = include_str!("../config/paper.toml");
+    const PAPER: &str = include_str!("../../config/paper.toml");
 
     #[test]
     fn shipped_paper_config_is_the_papers_section_iv() {

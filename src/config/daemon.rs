@@ -1,0 +1,1033 @@
+//! The daemon's configuration file: raw serde structs (unknown keys are
+//! errors), then [`RawDaemon::validate`], which checks every semantic rule
+//! at once and returns a [`DaemonConfig`] the daemon trusts.
+//!
+//! One joint is written with top-level `[controller]`, `[safety]`,
+//! `[frames]` (and optionally `[plant]`) tables; several with `[[joint]]`
+//! entries holding the same tables. Either way the validated form is a
+//! list of joints run by one loop.
+
+use super::RawController;
+use crate::control::Gains;
+use crate::wire::dbc::{self, Names};
+use crate::wire::{FrameId, Layouts, Message};
+use serde::Deserialize;
+use std::fmt;
+use std::path::{Path, PathBuf};
+
+/// The whole file as written.
+#[derive(Clone, Debug, Deserialize, PartialEq)]
+#[serde(deny_unknown_fields)]
+pub struct RawDaemon {
+    /// `[bus]`.
+    pub bus: RawBus,
+    /// `[realtime]`.
+    pub realtime: RawRealtime,
+    /// `[telemetry]`.
+    #[serde(default)]
+    pub telemetry: RawTelemetry,
+    /// `[logging]`.
+    #[serde(default)]
+    pub logging: RawLogging,
+    /// One joint: its controller.
+    pub controller: Option<RawController>,
+    /// One joint: its safety limits.
+    pub safety: Option<RawSafety>,
+    /// One joint: its frames.
+    pub frames: Option<RawFrames>,
+    /// One joint: an estimate of the plant, for the stability check.
+    pub plant: Option<RawPlant>,
+    /// Several joints.
+    #[serde(default)]
+    pub joint: Vec<RawJoint>,
+}
+
+/// `[[joint]]`.
+#[derive(Clone, Debug, Deserialize, PartialEq)]
+#[serde(deny_unknown_fields)]
+pub struct RawJoint {
+    /// Name, for logs and errors.
+    pub name: String,
+    /// Its controller.
+    pub controller: RawController,
+    /// Its safety limits.
+    pub safety: RawSafety,
+    /// Its frames.
+    #[serde(default)]
+    pub frames: RawFrames,
+    /// Plant estimate.
+    pub plant: Option<RawPlant>,
+}
+
+/// `[bus]`.
+#[derive(Clone, Debug, Deserialize, PartialEq)]
+#[serde(deny_unknown_fields)]
+pub struct RawBus {
+    /// SocketCAN interface, e.g. `can0`.
+    pub interface: String,
+    /// CAN FD (payloads up to 64 bytes) or classic CAN (up to 8).
+    pub fd: bool,
+    /// Longest wait for one frame in a receive call [s].
+    pub receive_timeout_s: f64,
+}
+
+/// `[realtime]`.
+#[derive(Clone, Debug, Deserialize, PartialEq)]
+#[serde(deny_unknown_fields)]
+pub struct RawRealtime {
+    /// Loop period [s]; must equal `controller.period_s`.
+    pub period_s: f64,
+    /// `timer` (own clock, optional SYNC) or `frame` (a sample triggers).
+    pub trigger: String,
+    /// In `frame` mode, which sample starts a cycle: `encoder` or `force`.
+    #[serde(default = "default_trigger_sample")]
+    pub trigger_sample: String,
+    /// In `timer` mode, how long after the tick to wait for the samples [s].
+    pub sample_deadline_s: f64,
+    /// SCHED_FIFO priority, 1 … 99.
+    pub priority: u32,
+    /// CPU to pin the loop to.
+    pub cpu: Option<usize>,
+    /// mlockall(MCL_CURRENT | MCL_FUTURE).
+    pub lock_memory: bool,
+    /// Refuse to start without SCHED_FIFO and locked memory (else warn).
+    pub require_rt: bool,
+}
+
+fn default_trigger_sample() -> String {
+    "encoder".to_owned()
+}
+
+/// `[telemetry]`.
+#[derive(Clone, Debug, Default, Deserialize, PartialEq)]
+#[serde(deny_unknown_fields)]
+pub struct RawTelemetry {
+    /// CSV file for the telemetry stream; none if absent.
+    pub file: Option<PathBuf>,
+    /// One telemetry record every `decimation` cycles.
+    pub decimation: Option<u32>,
+    /// Also send telemetry frames on the bus.
+    #[serde(default)]
+    pub bus: bool,
+}
+
+/// `[logging]`.
+#[derive(Clone, Debug, Default, Deserialize, PartialEq)]
+#[serde(deny_unknown_fields)]
+pub struct RawLogging {
+    /// `error`, `warn`, `info`, `debug` or `trace`; `info` if absent.
+    pub level: Option<String>,
+}
+
+/// `[safety]`: the independent monitor's limits.
+#[derive(Clone, Debug, Deserialize, PartialEq)]
+#[serde(deny_unknown_fields)]
+pub struct RawSafety {
+    /// Hard lower torque limit [Nm]; must be ≤ controller.torque_min.
+    pub torque_min: f64,
+    /// Hard upper torque limit [Nm]; must be ≥ controller.torque_max.
+    pub torque_max: f64,
+    /// Largest |dτ/dt| [Nm/s].
+    pub torque_rate_max: f64,
+    /// Joint limits [rad].
+    pub position_min: f64,
+    /// Joint limits [rad].
+    pub position_max: f64,
+    /// Largest |q̇| implied by consecutive encoder samples [rad/s].
+    pub velocity_max: f64,
+    /// Force-sensor range |f| ≤ force_max [Nm].
+    pub force_max: f64,
+    /// An encoder sample older than this many cycles is a fault.
+    pub encoder_stale_cycles: u32,
+    /// A force sample older than this many cycles is a fault.
+    pub force_stale_cycles: u32,
+    /// Deadline misses in a row before a fault.
+    pub deadline_misses_max: u32,
+    /// `zero` (zero torque at once) or `ramp` (to zero over `ramp_s`).
+    pub fault_reaction: String,
+    /// Ramp time for `ramp` [s].
+    pub ramp_s: Option<f64>,
+    /// Zero-torque frames sent after a fault, at least.
+    pub zero_repeat_cycles: u32,
+}
+
+/// `[frames]`: the built-in layout, or a DBC file with names.
+#[derive(Clone, Debug, Default, Deserialize, PartialEq)]
+#[serde(deny_unknown_fields)]
+pub struct RawFrames {
+    /// A DBC file (relative to the configuration file); the built-in
+    /// layout (`config/tbac.dbc`) if absent.
+    pub dbc: Option<PathBuf>,
+    /// Added to every identifier, as CANopen adds the node id.
+    #[serde(default)]
+    pub id_offset: u32,
+    /// SYNC identifier to send in `timer` mode; none if absent.
+    pub sync_id: Option<u32>,
+    /// Message and signal names in the DBC, when they differ from the
+    /// shipped file's.
+    pub encoder: Option<RawEncoderNames>,
+    /// Names of the force frame (A).
+    pub force: Option<RawForceNames>,
+    /// Names of the second force frame of a split sample.
+    pub force_b: Option<RawForceNames>,
+    /// Names of the torque command.
+    pub torque: Option<RawTorqueNames>,
+    /// Names of the status frame.
+    pub status: Option<RawStatusNames>,
+    /// Names of the telemetry frame.
+    pub telemetry: Option<RawTelemetryNames>,
+}
+
+/// Names of the encoder message and its signals.
+#[derive(Clone, Debug, Deserialize, PartialEq)]
+#[serde(deny_unknown_fields)]
+pub struct RawEncoderNames {
+    /// Message.
+    pub message: String,
+    /// Signals.
+    pub position: String,
+    /// Signals.
+    pub velocity: Option<String>,
+    /// Signals.
+    pub status: Option<String>,
+    /// Signals.
+    pub counter: Option<String>,
+}
+
+/// Names of a force message and its signals.
+#[derive(Clone, Debug, Deserialize, PartialEq)]
+#[serde(deny_unknown_fields)]
+pub struct RawForceNames {
+    /// Message.
+    pub message: String,
+    /// Signals (the force lives in frame A or B).
+    pub force: Option<String>,
+    /// Signals.
+    pub status: Option<String>,
+    /// Signals.
+    pub counter: Option<String>,
+}
+
+/// Names of the torque message and its signals.
+#[derive(Clone, Debug, Deserialize, PartialEq)]
+#[serde(deny_unknown_fields)]
+pub struct RawTorqueNames {
+    /// Message.
+    pub message: String,
+    /// Signals.
+    pub torque: String,
+    /// Signals.
+    pub enable: Option<String>,
+    /// Signals.
+    pub counter: Option<String>,
+}
+
+/// Names of the status message and its signals.
+#[derive(Clone, Debug, Deserialize, PartialEq)]
+#[serde(deny_unknown_fields)]
+pub struct RawStatusNames {
+    /// Message.
+    pub message: String,
+    /// Signals.
+    pub state: String,
+    /// Signals.
+    pub fault_code: String,
+    /// Signals.
+    pub cycle: String,
+}
+
+/// Names of the telemetry message and its signals.
+#[derive(Clone, Debug, Deserialize, PartialEq)]
+#[serde(deny_unknown_fields)]
+pub struct RawTelemetryNames {
+    /// Message.
+    pub message: String,
+    /// Signals.
+    pub q_x: String,
+    /// Signals.
+    pub tau_star: String,
+    /// Signals.
+    pub saturated: String,
+}
+
+/// `[plant]`: an estimate of the joint, for the paper's stability condition.
+#[derive(Clone, Debug, Deserialize, PartialEq)]
+#[serde(deny_unknown_fields)]
+pub struct RawPlant {
+    /// M_r [kg m²].
+    pub inertia: f64,
+    /// B_r [Nm s/rad].
+    pub damping: f64,
+}
+
+/// How the loop is started each cycle.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub enum Trigger {
+    /// Own clock at the period; SYNC sent if configured; samples collected
+    /// until the deadline.
+    Timer {
+        /// After the tick [s].
+        sample_deadline_s: f64,
+    },
+    /// The arrival of a sample starts the cycle.
+    Frame {
+        /// Which: the encoder's (true) or the force sensor's (false).
+        on_encoder: bool,
+    },
+}
+
+/// What the monitor does on a fault.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub enum FaultReaction {
+    /// Zero torque at once.
+    Zero,
+    /// Ramp to zero over this time [s].
+    Ramp(f64),
+}
+
+/// Validated `[safety]`.
+#[derive(Clone, Debug, PartialEq)]
+pub struct Safety {
+    /// [Nm].
+    pub torque_min: f64,
+    /// [Nm].
+    pub torque_max: f64,
+    /// [Nm/s].
+    pub torque_rate_max: f64,
+    /// [rad].
+    pub position_min: f64,
+    /// [rad].
+    pub position_max: f64,
+    /// [rad/s].
+    pub velocity_max: f64,
+    /// [Nm].
+    pub force_max: f64,
+    /// Cycles.
+    pub encoder_stale_cycles: u32,
+    /// Cycles.
+    pub force_stale_cycles: u32,
+    /// Cycles in a row.
+    pub deadline_misses_max: u32,
+    /// Reaction.
+    pub fault_reaction: FaultReaction,
+    /// Cycles.
+    pub zero_repeat_cycles: u32,
+}
+
+/// One validated joint.
+#[derive(Clone, Debug, PartialEq)]
+pub struct Joint {
+    /// Name.
+    pub name: String,
+    /// Controller.
+    pub gains: Gains,
+    /// Safety limits.
+    pub safety: Safety,
+    /// Frames.
+    pub layouts: Layouts,
+    /// Plant estimate (M_r [kg m²], B_r [Nm s/rad]).
+    pub plant: Option<(f64, f64)>,
+}
+
+/// The validated configuration.
+#[derive(Clone, Debug, PartialEq)]
+pub struct DaemonConfig {
+    /// Interface.
+    pub interface: String,
+    /// CAN FD.
+    pub fd: bool,
+    /// [s].
+    pub receive_timeout_s: f64,
+    /// [s].
+    pub period_s: f64,
+    /// Trigger.
+    pub trigger: Trigger,
+    /// 1 … 99.
+    pub priority: u32,
+    /// CPU.
+    pub cpu: Option<usize>,
+    /// mlockall.
+    pub lock_memory: bool,
+    /// Refuse to degrade.
+    pub require_rt: bool,
+    /// Telemetry file.
+    pub telemetry_file: Option<PathBuf>,
+    /// Cycles per telemetry record.
+    pub telemetry_decimation: u32,
+    /// Telemetry frames on the bus.
+    pub telemetry_bus: bool,
+    /// Log level.
+    pub log_level: String,
+    /// The joints, one loop for all.
+    pub joints: Vec<Joint>,
+    /// Things that are allowed but suspicious.
+    pub warnings: Vec<String>,
+}
+
+/// Collects problems as `key = value: rule`.
+#[derive(Default)]
+struct Problems(Vec<String>);
+
+impl Problems {
+    fn check(&mut self, ok: bool, key: &str, value: impl fmt::Display, rule: &str) {
+        if !ok {
+            self.0.push(format!("{key} = {value}: {rule}"));
+        }
+    }
+}
+
+/// Valid CAN FD payload lengths.
+const FD_LENGTHS: [u8; 15] = [0, 1, 2, 3, 4, 5, 6, 7, 8, 12, 16, 20, 24, 32, 48];
+
+impl RawDaemon {
+    /// Parses a configuration document.
+    pub fn parse(text: &str) -> Result<RawDaemon, toml::de::Error> {
+        toml::from_str(text)
+    }
+
+    /// Checks every rule; `base` is the directory relative paths start from.
+    pub fn validate(self, base: &Path) -> Result<DaemonConfig, Vec<String>> {
+        let mut p = Problems::default();
+        let mut warnings = Vec::new();
+
+        let b = &self.bus;
+        p.check(
+            !b.interface.is_empty() && b.interface.len() < 16 && !b.interface.contains(['/', ' ']),
+            "bus.interface",
+            format!("{:?}", b.interface),
+            "must be a network interface name (1 to 15 characters)",
+        );
+        p.check(
+            b.receive_timeout_s.is_finite() && b.receive_timeout_s > 0.0,
+            "bus.receive_timeout_s",
+            b.receive_timeout_s,
+            "must be > 0 [s]",
+        );
+
+        let r = &self.realtime;
+        p.check(
+            r.period_s.is_finite() && r.period_s > 0.0,
+            "realtime.period_s",
+            r.period_s,
+            "must be > 0 [s]",
+        );
+        p.check(
+            (1..=99).contains(&r.priority),
+            "realtime.priority",
+            r.priority,
+            "must be 1 … 99 (SCHED_FIFO)",
+        );
+        let trigger = match r.trigger.as_str() {
+            "timer" => {
+                p.check(
+                    r.sample_deadline_s > 0.0 && r.sample_deadline_s < r.period_s,
+                    "realtime.sample_deadline_s",
+                    r.sample_deadline_s,
+                    "must be > 0 and < realtime.period_s",
+                );
+                Some(Trigger::Timer {
+                    sample_deadline_s: r.sample_deadline_s,
+                })
+            }
+            "frame" => {
+                p.check(
+                    ["encoder", "force"].contains(&r.trigger_sample.as_str()),
+                    "realtime.trigger_sample",
+                    format!("{:?}", r.trigger_sample),
+                    "must be \"encoder\" or \"force\"",
+                );
+                Some(Trigger::Frame {
+                    on_encoder: r.trigger_sample == "encoder",
+                })
+            }
+            other => {
+                p.check(
+                    false,
+                    "realtime.trigger",
+                    format!("{other:?}"),
+                    "must be \"timer\" or \"frame\"",
+                );
+                None
+            }
+        };
+
+        let decimation = self.telemetry.decimation.unwrap_or(10);
+        p.check(
+            decimation >= 1,
+            "telemetry.decimation",
+            decimation,
+            "must be >= 1",
+        );
+        let level = self
+            .logging
+            .level
+            .clone()
+            .unwrap_or_else(|| "info".to_owned());
+        p.check(
+            ["error", "warn", "info", "debug", "trace"].contains(&level.as_str()),
+            "logging.level",
+            format!("{level:?}"),
+            "must be error, warn, info, debug or trace",
+        );
+
+        // The joints, in either form.
+        let single = self.controller.is_some() || self.safety.is_some() || self.frames.is_some();
+        let raw_joints: Vec<(String, RawJoint)> = match (single, self.joint.is_empty()) {
+            (true, true) => match (self.controller.clone(), self.safety.clone()) {
+                (Some(controller), Some(safety)) => vec![(
+                    String::new(),
+                    RawJoint {
+                        name: "joint".to_owned(),
+                        controller,
+                        safety,
+                        frames: self.frames.clone().unwrap_or_default(),
+                        plant: self.plant.clone(),
+                    },
+                )],
+                (c, _) => {
+                    let missing = if c.is_none() { "controller" } else { "safety" };
+                    p.0.push(format!(
+                        "[{missing}]: required (one joint needs [controller] and [safety])"
+                    ));
+                    Vec::new()
+                }
+            },
+            (false, true) => {
+                p.0.push(
+                    "no joint: give [controller] and [safety], or [[joint]] entries".to_owned(),
+                );
+                Vec::new()
+            }
+            (true, false) => {
+                p.0.push("[[joint]] and top-level [controller]/[safety]/[frames]: use one form, not both".to_owned());
+                Vec::new()
+            }
+            (false, false) => self
+                .joint
+                .iter()
+                .enumerate()
+                .map(|(i, j)| (format!("joint[{i}]."), j.clone()))
+                .collect(),
+        };
+
+        let mut joints = Vec::new();
+        for (prefix, j) in raw_joints {
+            if let Some(joint) = joint(&prefix, j, &self, base, &mut p, &mut warnings) {
+                joints.push(joint);
+            }
+        }
+        let mut names: Vec<&str> = joints.iter().map(|j| j.name.as_str()).collect();
+        names.sort_unstable();
+        for w in names.windows(2) {
+            p.check(
+                w[0] != w[1],
+                "joint.name",
+                format!("{:?}", w[0]),
+                "names must be distinct",
+            );
+        }
+        // Every identifier on the bus, once.
+        let mut ids: Vec<(FrameId, String)> = joints
+            .iter()
+            .flat_map(|j| {
+                let sync = j.layouts.sync.map(|id| (id, format!("{}: sync", j.name)));
+                j.layouts
+                    .messages()
+                    .into_iter()
+                    .map(move |(m, msg, _)| (msg.id, format!("{}: {m}", j.name)))
+                    .chain(sync)
+            })
+            .collect();
+        ids.sort();
+        ids.dedup();
+        for w in ids.windows(2) {
+            let same_sync = w[0].1.ends_with("sync") && w[1].1.ends_with("sync");
+            p.check(
+                w[0].0 != w[1].0 || same_sync,
+                "frames",
+                w[0].0,
+                &format!(
+                    "identifier used twice ({} and {}); ids must be distinct",
+                    w[0].1, w[1].1
+                ),
+            );
+        }
+        for j in &joints {
+            for (name, msg, _) in j.layouts.messages() {
+                let key = format!("frames.{name}");
+                if b.fd {
+                    p.check(
+                        FD_LENGTHS.contains(&msg.len) || msg.len == 64,
+                        &key,
+                        msg.len,
+                        "not a CAN FD payload length (0-8, 12, 16, 20, 24, 32, 48, 64)",
+                    );
+                } else {
+                    p.check(
+                        msg.len <= 8,
+                        &key,
+                        msg.len,
+                        "longer than 8 bytes: needs bus.fd = true",
+                    );
+                }
+            }
+        }
+
+        if !p.0.is_empty() {
+            return Err(p.0);
+        }
+        let Some(trigger) = trigger else {
+            return Err(vec!["realtime.trigger: invalid".to_owned()]);
+        };
+        Ok(DaemonConfig {
+            interface: b.interface.clone(),
+            fd: b.fd,
+            receive_timeout_s: b.receive_timeout_s,
+            period_s: r.period_s,
+            trigger,
+            priority: r.priority,
+            cpu: r.cpu,
+            lock_memory: r.lock_memory,
+            require_rt: r.require_rt,
+            telemetry_file: self.telemetry.file.as_ref().map(|f| base.join(f)),
+            telemetry_decimation: decimation,
+            telemetry_bus: self.telemetry.bus,
+            log_level: level,
+            joints,
+            warnings,
+        })
+    }
+}
+
+/// Validates one joint; its keys are reported under `prefix`.
+fn joint(
+    prefix: &str,
+    j: RawJoint,
+    top: &RawDaemon,
+    base: &Path,
+    p: &mut Problems,
+    warnings: &mut Vec<String>,
+) -> Option<Joint> {
+    let gains = match j.controller.clone().validate() {
+        Ok(g) => Some(g),
+        Err(list) => {
+            p.0.extend(list.into_iter().map(|e| format!("{prefix}{e}")));
+            None
+        }
+    };
+    let c = &j.controller;
+    let period = top.realtime.period_s;
+    p.check(
+        c.period_s == period,
+        &format!("{prefix}controller.period_s"),
+        c.period_s,
+        &format!("must equal realtime.period_s ({period})"),
+    );
+
+    let s = &j.safety;
+    let key = |k: &str| format!("{prefix}safety.{k}");
+    p.check(
+        s.torque_min.is_finite() && s.torque_min <= c.torque_min.min(0.0),
+        &key("torque_min"),
+        s.torque_min,
+        &format!(
+            "must be <= controller.torque_min ({}) and <= 0: the hard limits must contain F",
+            c.torque_min
+        ),
+    );
+    p.check(
+        s.torque_max.is_finite() && s.torque_max >= c.torque_max.max(0.0),
+        &key("torque_max"),
+        s.torque_max,
+        &format!(
+            "must be >= controller.torque_max ({}) and >= 0: the hard limits must contain F",
+            c.torque_max
+        ),
+    );
+    let positive = |p: &mut Problems, k: &str, v: f64| {
+        p.check(
+            v.is_finite() && v > 0.0,
+            &key(k),
+            v,
+            "must be finite and > 0",
+        )
+    };
+    positive(p, "torque_rate_max", s.torque_rate_max);
+    positive(p, "velocity_max", s.velocity_max);
+    positive(p, "force_max", s.force_max);
+    p.check(
+        s.position_min.is_finite() && s.position_max.is_finite() && s.position_min < s.position_max,
+        &key("position_max"),
+        s.position_max,
+        &format!(
+            "must be finite and > safety.position_min ({})",
+            s.position_min
+        ),
+    );
+    for (k, v) in [
+        ("encoder_stale_cycles", s.encoder_stale_cycles),
+        ("force_stale_cycles", s.force_stale_cycles),
+        ("deadline_misses_max", s.deadline_misses_max),
+        ("zero_repeat_cycles", s.zero_repeat_cycles),
+    ] {
+        p.check(v >= 1, &key(k), v, "must be >= 1 [cycles]");
+    }
+    let reaction = match (s.fault_reaction.as_str(), s.ramp_s) {
+        ("zero", None) => Some(FaultReaction::Zero),
+        ("ramp", Some(t)) if t.is_finite() && t > 0.0 && t <= 1.0 => Some(FaultReaction::Ramp(t)),
+        ("ramp", t) => {
+            p.check(
+                false,
+                &key("ramp_s"),
+                format!("{t:?}"),
+                "fault_reaction = \"ramp\" needs ramp_s in (0, 1] [s]",
+            );
+            None
+        }
+        ("zero", Some(t)) => {
+            p.check(
+                false,
+                &key("ramp_s"),
+                t,
+                "only for fault_reaction = \"ramp\"",
+            );
+            None
+        }
+        (other, _) => {
+            p.check(
+                false,
+                &key("fault_reaction"),
+                format!("{other:?}"),
+                "must be \"zero\" or \"ramp\"",
+            );
+            None
+        }
+    };
+
+    let layouts = frames(prefix, &j.frames, base, p);
+    if let Some(l) = &layouts {
+        check_layouts(prefix, l, p);
+    }
+
+    let plant = j.plant.as_ref().map(|pl| (pl.inertia, pl.damping));
+    if let Some((m_r, b_r)) = plant {
+        p.check(
+            m_r.is_finite() && m_r > 0.0,
+            &format!("{prefix}plant.inertia"),
+            m_r,
+            "must be > 0 [kg m^2]",
+        );
+        p.check(
+            b_r.is_finite() && b_r >= 0.0,
+            &format!("{prefix}plant.damping"),
+            b_r,
+            "must be >= 0 [Nm s/rad]",
+        );
+        let stable = c.kp * (c.kd + b_r) > c.ki * m_r;
+        if !stable {
+            warnings.push(format!(
+                "{prefix}controller: K (B + B_r) = {} <= L M_r = {}: the paper's stability condition K(B + B_r) > L M_r fails",
+                c.kp * (c.kd + b_r),
+                c.ki * m_r
+            ));
+        }
+    }
+    let name = if prefix.is_empty() {
+        "joint".to_owned()
+    } else {
+        j.name.clone()
+    };
+    Some(Joint {
+        name,
+        gains: gains?,
+        safety: Safety {
+            torque_min: s.torque_min,
+            torque_max: s.torque_max,
+            torque_rate_max: s.torque_rate_max,
+            position_min: s.position_min,
+            position_max: s.position_max,
+            velocity_max: s.velocity_max,
+            force_max: s.force_max,
+            encoder_stale_cycles: s.encoder_stale_cycles,
+            force_stale_cycles: s.force_stale_cycles,
+            deadline_misses_max: s.deadline_misses_max,
+            fault_reaction: reaction?,
+            zero_repeat_cycles: s.zero_repeat_cycles,
+        },
+        layouts: layouts?,
+        plant,
+    })
+}
+
+/// The joint's layouts: from its DBC, or the built-in default; shifted by
+/// `id_offset`.
+fn frames(prefix: &str, f: &RawFrames, base: &Path, p: &mut Problems) -> Option<Layouts> {
+    let sync = f.sync_id.map(FrameId::standard);
+    let mut layouts = match &f.dbc {
+        None => {
+            let mut l = Layouts::default_fd();
+            l.sync = sync;
+            l
+        }
+        Some(path) => {
+            let full = base.join(path);
+            let key = format!("{prefix}frames.dbc");
+            let text = match std::fs::read_to_string(&full) {
+                Ok(t) => t,
+                Err(e) => {
+                    p.check(
+                        false,
+                        &key,
+                        format!("{:?}", path.display().to_string()),
+                        &format!("cannot read {}: {e}", full.display()),
+                    );
+                    return None;
+                }
+            };
+            match dbc::layouts(&text, &names(f), sync) {
+                Ok(l) => l,
+                Err(e) => {
+                    p.check(
+                        false,
+                        &key,
+                        format!("{:?}", path.display().to_string()),
+                        &e.to_string(),
+                    );
+                    return None;
+                }
+            }
+        }
+    };
+    let shift = |m: &mut Message| m.id.id = m.id.id.saturating_add(f.id_offset);
+    shift(&mut layouts.encoder.msg);
+    shift(&mut layouts.force.a.msg);
+    if let Some(b) = &mut layouts.force.b {
+        shift(&mut b.msg);
+    }
+    shift(&mut layouts.torque.msg);
+    shift(&mut layouts.status.msg);
+    if let Some(t) = &mut layouts.telemetry {
+        shift(&mut t.msg);
+    }
+    Some(layouts)
+}
+
+/// DBC names from the `[frames.*]` tables, the shipped file's elsewhere.
+fn names(f: &RawFrames) -> Names {
+    let mut n = Names::default();
+    if let Some(e) = &f.encoder {
+        n.encoder = [
+            Some(e.message.clone()),
+            Some(e.position.clone()),
+            e.velocity.clone(),
+            e.status.clone(),
+            e.counter.clone(),
+        ];
+    }
+    let force = |x: &RawForceNames| {
+        [
+            Some(x.message.clone()),
+            x.force.clone(),
+            x.status.clone(),
+            x.counter.clone(),
+        ]
+    };
+    if let Some(x) = &f.force {
+        n.force = force(x);
+    }
+    n.force_b = f.force_b.as_ref().map(force);
+    if let Some(t) = &f.torque {
+        n.torque = [
+            Some(t.message.clone()),
+            Some(t.torque.clone()),
+            t.enable.clone(),
+            t.counter.clone(),
+        ];
+    }
+    if let Some(s) = &f.status {
+        n.status = [
+            Some(s.message.clone()),
+            Some(s.state.clone()),
+            Some(s.fault_code.clone()),
+            Some(s.cycle.clone()),
+        ];
+    }
+    if let Some(t) = &f.telemetry {
+        n.telemetry = Some([
+            Some(t.message.clone()),
+            Some(t.q_x.clone()),
+            Some(t.tau_star.clone()),
+            Some(t.saturated.clone()),
+        ]);
+    }
+    n
+}
+
+/// Signals fit their payload and do not overlap; identifiers fit their
+/// width; a split force sample has counters in both frames and one force.
+fn check_layouts(prefix: &str, l: &Layouts, p: &mut Problems) {
+    for (name, msg, signals) in l.messages() {
+        let key = format!("{prefix}frames.{name}");
+        p.check(
+            msg.id.is_valid(),
+            &format!("{key}.id"),
+            msg.id,
+            "does not fit its width (11 or 29 bits)",
+        );
+        p.check(
+            usize::from(msg.len) <= crate::wire::MAX_PAYLOAD,
+            &format!("{key}.length"),
+            msg.len,
+            "must be <= 64 bytes",
+        );
+        let mut placed: Vec<(&str, [u64; 8])> = Vec::new();
+        for (sig, s) in &signals {
+            let fits = s.fits(usize::from(msg.len));
+            p.check(
+                fits,
+                &format!("{key}.{sig}"),
+                format!("{}|{}", s.start_bit, s.length),
+                &format!(
+                    "does not fit the {}-byte payload (or its kind and length disagree)",
+                    msg.len
+                ),
+            );
+            let mask = s.mask(usize::from(msg.len));
+            for (other, m) in &placed {
+                let overlap = m.iter().zip(&mask).any(|(a, b)| a & b != 0);
+                p.check(
+                    !overlap,
+                    &format!("{key}.{sig}"),
+                    format!("{}|{}", s.start_bit, s.length),
+                    &format!("overlaps {key}.{other}"),
+                );
+            }
+            placed.push((sig, mask));
+            p.check(
+                s.scale != 0.0 && s.scale.is_finite() && s.offset.is_finite() && s.min <= s.max,
+                &format!("{key}.{sig}"),
+                format!(
+                    "scale {} offset {} [{}, {}]",
+                    s.scale, s.offset, s.min, s.max
+                ),
+                "needs a finite non-zero scale, a finite offset and min <= max",
+            );
+        }
+    }
+    let f = &l.force;
+    let forces =
+        usize::from(f.a.force.is_some()) + usize::from(f.b.is_some_and(|b| b.force.is_some()));
+    p.check(
+        forces == 1,
+        &format!("{prefix}frames.force"),
+        forces,
+        "exactly one force signal is needed",
+    );
+    if let Some(b) = &f.b {
+        p.check(
+            f.a.counter.is_some() && b.counter.is_some(),
+            &format!("{prefix}frames.force_b"),
+            "split sample",
+            "both frames of a split sample need a counter",
+        );
+    }
+}
+
+impl fmt::Display for DaemonConfig {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        writeln!(
+            f,
+            "bus: {} ({}), receive timeout {} s",
+            self.interface,
+            if self.fd { "CAN FD" } else { "classic CAN" },
+            self.receive_timeout_s
+        )?;
+        let trigger = match self.trigger {
+            Trigger::Timer { sample_deadline_s } => {
+                format!("timer, samples awaited {sample_deadline_s} s")
+            }
+            Trigger::Frame { on_encoder } => format!(
+                "frame ({} sample)",
+                if on_encoder { "encoder" } else { "force" }
+            ),
+        };
+        writeln!(
+            f,
+            "realtime: period {} s, trigger {trigger}, SCHED_FIFO {}, cpu {}, lock memory {}, {}",
+            self.period_s,
+            self.priority,
+            self.cpu.map_or("any".to_owned(), |c| c.to_string()),
+            self.lock_memory,
+            if self.require_rt {
+                "RT required"
+            } else {
+                "may degrade without RT"
+            }
+        )?;
+        let sinks: Vec<String> = self
+            .telemetry_file
+            .iter()
+            .map(|p| p.display().to_string())
+            .chain(self.telemetry_bus.then(|| "the bus".to_owned()))
+            .collect();
+        if sinks.is_empty() {
+            writeln!(f, "telemetry: none; log level {}", self.log_level)?;
+        } else {
+            writeln!(
+                f,
+                "telemetry: to {} every {} cycles; log level {}",
+                sinks.join(" and "),
+                self.telemetry_decimation,
+                self.log_level
+            )?;
+        }
+        for j in &self.joints {
+            let s = &j.safety;
+            writeln!(f, "joint {}:", j.name)?;
+            writeln!(f, "  controller: {}", j.gains)?;
+            writeln!(
+                f,
+                "  safety: torque [{}, {}] Nm, rate {} Nm/s, position [{}, {}] rad, velocity {} rad/s, force {} Nm",
+                s.torque_min,
+                s.torque_max,
+                s.torque_rate_max,
+                s.position_min,
+                s.position_max,
+                s.velocity_max,
+                s.force_max
+            )?;
+            writeln!(
+                f,
+                "  staleness: encoder {} cycles, force {} cycles; deadline misses {}; on fault {:?}, zero torque sent {} cycles",
+                s.encoder_stale_cycles,
+                s.force_stale_cycles,
+                s.deadline_misses_max,
+                s.fault_reaction,
+                s.zero_repeat_cycles
+            )?;
+            for (name, msg, signals) in j.layouts.messages() {
+                let sigs: Vec<String> = signals
+                    .iter()
+                    .map(|(n, s)| format!("{n} {}|{}", s.start_bit, s.length))
+                    .collect();
+                writeln!(
+                    f,
+                    "  frame {name}: id {} {} bytes [{}]",
+                    msg.id,
+                    msg.len,
+                    sigs.join(", ")
+                )?;
+            }
+            if let Some(id) = j.layouts.sync {
+                writeln!(f, "  sync: id {id}")?;
+            }
+            if let Some((m, b)) = j.plant {
+                writeln!(f, "  plant estimate: M_r {m} kg m^2, B_r {b} Nm s/rad")?;
+            }
+        }
+        for w in &self.warnings {
+            writeln!(f, "warning: {w}")?;
+        }
+        Ok(())
+    }
+}

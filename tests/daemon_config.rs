@@ -1,0 +1,342 @@
+//! The daemon's configuration: one test per semantic rule, the exit codes
+//! of `tbacd --check-config`, and arbitrary TOML never panics the validator.
+
+// Helpers outside #[test] functions unwrap too: a failed unwrap is a failed test.
+#![allow(clippy::unwrap_used)]
+
+use proptest::prelude::*;
+use proptest::test_runner::RngSeed;
+use std::path::Path;
+use std::process::Command;
+use tbac::config::{ConfigError, RawDaemon, load_daemon};
+
+const ROOT: &str = env!("CARGO_MANIFEST_DIR");
+
+fn example() -> String {
+    std::fs::read_to_string(Path::new(ROOT).join("config/tbacd.toml")).unwrap()
+}
+
+/// Writes `text` (and optionally a DBC beside it) and runs the checker.
+fn check(text: &str, dbc: Option<&str>) -> (i32, String, String) {
+    let dir = tempfile::tempdir().unwrap();
+    let path = dir.path().join("tbacd.toml");
+    std::fs::write(&path, text).unwrap();
+    if let Some(d) = dbc {
+        std::fs::write(dir.path().join("drive.dbc"), d).unwrap();
+    }
+    let out = Command::new(env!("CARGO_BIN_EXE_tbacd"))
+        .arg("--check-config")
+        .arg(&path)
+        .output()
+        .unwrap();
+    (
+        out.status.code().unwrap(),
+        String::from_utf8(out.stdout).unwrap(),
+        String::from_utf8(out.stderr).unwrap(),
+    )
+}
+
+/// The example with `from` replaced by `to` must be refused (exit 1) with a
+/// message containing `needle`.
+fn refused(from: &str, to: &str, needle: &str) {
+    let text = example();
+    assert!(text.contains(from), "the example has no {from:?}");
+    let (code, _, err) = check(&text.replacen(from, to, 1), None);
+    assert_eq!(code, 1, "{from} -> {to}: {err}");
+    assert!(err.contains(needle), "{from} -> {to}: {err}");
+}
+
+#[test]
+fn the_examples_are_valid() {
+    for file in ["config/tbacd.toml", "config/vcan.toml"] {
+        let (code, out, err) = check(
+            &std::fs::read_to_string(Path::new(ROOT).join(file)).unwrap(),
+            None,
+        );
+        assert_eq!(code, 0, "{file}: {err}");
+        assert!(
+            out.contains("Nm") && out.contains("rad") && out.contains("valid"),
+            "{out}"
+        );
+    }
+}
+
+#[test]
+fn torque_set_must_contain_zero() {
+    refused(
+        "torque_min = -7.5",
+        "torque_min = 1.0",
+        "controller.torque_min = 1",
+    );
+    refused(
+        "torque_max = 7.5",
+        "torque_max = -1.0",
+        "controller.torque_max = -1",
+    );
+}
+
+#[test]
+fn hard_limits_must_contain_the_torque_set() {
+    refused(
+        "torque_max = 8.0",
+        "torque_max = 7.0",
+        "safety.torque_max = 7",
+    );
+    refused(
+        "torque_min = -8.0",
+        "torque_min = -7.0",
+        "safety.torque_min = -7",
+    );
+}
+
+#[test]
+fn gains_are_checked() {
+    refused("kp = 20000.0", "kp = -1.0", "controller.kp = -1");
+    refused(
+        "variant = \"cPABC\"",
+        "variant = \"cX\"",
+        "controller.variant",
+    );
+}
+
+#[test]
+fn the_period_must_match_the_controller() {
+    refused(
+        "period_s = 0.001           # must",
+        "period_s = 0.002 #",
+        "controller.period_s = 0.001: must equal realtime.period_s",
+    );
+}
+
+#[test]
+fn priority_is_1_to_99() {
+    refused("priority = 80", "priority = 0", "realtime.priority = 0");
+    refused("priority = 80", "priority = 100", "realtime.priority = 100");
+}
+
+#[test]
+fn other_realtime_and_safety_rules() {
+    refused(
+        "trigger = \"timer\"",
+        "trigger = \"clock\"",
+        "realtime.trigger",
+    );
+    refused(
+        "sample_deadline_s = 0.0006",
+        "sample_deadline_s = 0.002",
+        "realtime.sample_deadline_s",
+    );
+    refused(
+        "fault_reaction = \"zero\"",
+        "fault_reaction = \"ramp\"",
+        "safety.ramp_s",
+    );
+    refused(
+        "encoder_stale_cycles = 3",
+        "encoder_stale_cycles = 0",
+        "safety.encoder_stale_cycles = 0",
+    );
+    refused(
+        "position_max = 2.5",
+        "position_max = -3.0",
+        "safety.position_max = -3",
+    );
+    refused("interface = \"can0\"", "interface = \"\"", "bus.interface");
+    refused("fd = true", "fd = false", "needs bus.fd = true");
+    refused("level = \"info\"", "level = \"loud\"", "logging.level");
+}
+
+#[test]
+fn every_problem_is_reported_at_once() {
+    let text = example()
+        .replacen("priority = 80", "priority = 0", 1)
+        .replacen("kd = 140.0", "kd = -1.0", 1)
+        .replacen("torque_max = 8.0", "torque_max = 1.0", 1);
+    let (code, _, err) = check(&text, None);
+    assert_eq!(code, 1);
+    for needle in ["realtime.priority", "controller.kd", "safety.torque_max"] {
+        assert!(err.contains(needle), "{err}");
+    }
+}
+
+#[test]
+fn parse_errors_exit_2_and_name_the_key() {
+    let (code, _, err) = check(&example().replacen("kp =", "kpp =", 1), None);
+    assert_eq!((code, err.contains("kpp")), (2, true), "{err}");
+    let (code, _, err) = check(
+        &example().replacen("priority = 80", "priority = \"high\"", 1),
+        None,
+    );
+    assert_eq!((code, err.contains("priority")), (2, true), "{err}");
+    let (code, _, err) = check(&example().replacen("[safety]", "[safetyy]", 1), None);
+    assert_eq!((code, err.contains("safetyy")), (2, true), "{err}");
+    let out = Command::new(env!("CARGO_BIN_EXE_tbacd"))
+        .args(["--check-config", "/no/such/file.toml"])
+        .output()
+        .unwrap();
+    assert_eq!(out.status.code(), Some(2));
+    assert!(String::from_utf8_lossy(&out.stderr).contains("/no/such/file.toml"));
+}
+
+#[test]
+fn the_stability_condition_warns() {
+    // K (B + B_r) > L M_r fails with a huge integral gain.
+    let text = example().replacen("ki = 6000.0", "ki = 2e6", 1);
+    let (code, out, err) = check(&text, None);
+    assert_eq!(code, 0, "{err}");
+    assert!(
+        out.contains("warning") && out.contains("K(B + B_r) > L M_r"),
+        "{out}"
+    );
+}
+
+/// The example's single joint as two `[[joint]]` entries, the second with
+/// its identifiers shifted by `offset`.
+fn two_joints(offset: u32) -> String {
+    let text = example();
+    let (head, tail) = text.split_at(text.find("[controller]").unwrap());
+    let joint = |name: &str, off: u32| {
+        tail.replace(
+            "[controller]",
+            &format!("[[joint]]\nname = \"{name}\"\n[joint.controller]"),
+        )
+        .replace("[safety]", "[joint.safety]")
+        .replace("[frames]", "[joint.frames]")
+        .replace("[plant]", "[joint.plant]")
+        .replace("id_offset = 0", &format!("id_offset = {off}"))
+    };
+    format!("{head}{}\n{}", joint("shoulder", 0), joint("elbow", offset))
+}
+
+#[test]
+fn several_joints_are_representable_and_need_distinct_ids() {
+    let (code, out, err) = check(&two_joints(1), None);
+    assert_eq!(code, 0, "{err}");
+    assert!(
+        out.contains("joint shoulder:") && out.contains("joint elbow:"),
+        "{out}"
+    );
+    assert!(out.contains("0x111"), "{out}");
+    let (code, _, err) = check(&two_joints(0), None);
+    assert_eq!(code, 1);
+    assert!(err.contains("identifier used twice"), "{err}");
+    // Both forms at once is an error.
+    let both = format!("{}\n{}", two_joints(1), "[safety]\n");
+    assert_ne!(check(&both, None).0, 0);
+}
+
+const SHIPPED_DBC: &str = include_str!("../config/tbac.dbc");
+
+#[test]
+fn layouts_from_a_dbc_by_name() {
+    // The shipped DBC under other names.
+    let dbc = SHIPPED_DBC
+        .replace("BO_ 272 Encoder:", "BO_ 273 Servo_Feedback:")
+        .replace(" Position :", " Angle :")
+        .replace("272 Position", "273 Angle")
+        .replace("SIG_VALTYPE_ 272 Velocity", "SIG_VALTYPE_ 273 Velocity");
+    let text = example()
+        .replacen("id_offset = 0 ", "dbc = \"drive.dbc\"\nid_offset = 0 ", 1)
+        .replacen("[plant]", "[frames.encoder]\nmessage = \"Servo_Feedback\"\nposition = \"Angle\"\nvelocity = \"Velocity\"\n\n[plant]", 1);
+    let (code, out, err) = check(&text, Some(&dbc));
+    assert_eq!(code, 0, "{err}");
+    assert!(out.contains("frame encoder: id 0x111"), "{out}");
+    // A name that is not there.
+    let (code, _, err) = check(
+        &text.replace("position = \"Angle\"", "position = \"Angel\""),
+        Some(&dbc),
+    );
+    assert_eq!(code, 1);
+    assert!(err.contains("frames.dbc") && err.contains("Angel"), "{err}");
+    // A missing DBC file.
+    let (code, _, err) = check(&text, None);
+    assert_eq!(code, 1);
+    assert!(
+        err.contains("frames.dbc") && err.contains("cannot read"),
+        "{err}"
+    );
+}
+
+#[test]
+fn signals_must_fit_and_not_overlap() {
+    let text = example().replacen("id_offset = 0 ", "dbc = \"drive.dbc\"\nid_offset = 0 ", 1);
+    let overlap = SHIPPED_DBC.replace(
+        " SG_ EncoderStatus : 96|8@1+",
+        " SG_ EncoderStatus : 100|8@1+",
+    );
+    let (code, _, err) = check(&text, Some(&overlap));
+    assert_eq!(code, 1, "{err}");
+    assert!(err.contains("overlaps frames.encoder.status"), "{err}");
+    let too_long = SHIPPED_DBC.replace(
+        " SG_ ForceCounter : 72|8@1+",
+        " SG_ ForceCounter : 124|8@1+",
+    );
+    let (code, _, err) = check(&text, Some(&too_long));
+    assert_eq!(code, 1, "{err}");
+    assert!(
+        err.contains("frames.force.counter") && err.contains("does not fit"),
+        "{err}"
+    );
+}
+
+/// Keys the validator knows, to build TOML that gets past the parser.
+fn toml_value() -> impl Strategy<Value = String> {
+    prop_oneof![
+        any::<f64>().prop_map(|v| if v.is_finite() {
+            format!("{v:?}")
+        } else {
+            "nan".to_owned()
+        }),
+        any::<i32>().prop_map(|v| v.to_string()),
+        "[a-z]{0,6}".prop_map(|s| format!("{s:?}")),
+        Just("true".to_owned()),
+    ]
+}
+
+proptest! {
+    #![proptest_config(ProptestConfig {
+        cases: 256,
+        rng_seed: RngSeed::Fixed(0x7bac_0004),
+        failure_persistence: None,
+        ..ProptestConfig::default()
+    })]
+
+    /// Arbitrary text never panics the parser or the validator.
+    #[test]
+    fn arbitrary_text_never_panics(text in "\\PC{0,400}") {
+        if let Ok(raw) = RawDaemon::parse(&text) {
+            let _ = raw.validate(Path::new("."));
+        }
+    }
+
+    /// The example with any one value replaced never panics, and a refusal
+    /// always says something.
+    #[test]
+    fn any_value_anywhere_never_panics(line in 0usize..80, value in toml_value()) {
+        let text = example();
+        let lines: Vec<String> = text
+            .lines()
+            .enumerate()
+            .map(|(i, l)| match l.split_once('=') {
+                Some((k, _)) if i == line && !l.starts_with('#') => format!("{k}= {value}"),
+                _ => l.to_owned(),
+            })
+            .collect();
+        if let Ok(raw) = RawDaemon::parse(&lines.join("\n"))
+            && let Err(problems) = raw.validate(Path::new(ROOT).join("config").as_path())
+        {
+            prop_assert!(!problems.is_empty() && problems.iter().all(|p| !p.is_empty()));
+        }
+    }
+}
+
+#[test]
+fn load_daemon_reports_kinds() {
+    assert!(matches!(
+        load_daemon(Path::new("/no/such")),
+        Err(ConfigError::Read { .. })
+    ));
+    let c = load_daemon(&Path::new(ROOT).join("config/vcan.toml")).unwrap();
+    assert_eq!(c.interface, "vcan0");
+    assert_eq!(c.joints.len(), 1);
+}
