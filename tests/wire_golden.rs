@@ -1,11 +1,12 @@
 //! The default bus layout pinned byte for byte, round trips, refusals, and
 //! arbitrary bytes never panic a decoder.
 
-// Helpers outside #[test] functions unwrap too: a failed unwrap is a failed test.
-#![allow(clippy::unwrap_used)]
+// Helpers outside #[test] functions unwrap and panic too: that fails the test.
+#![allow(clippy::unwrap_used, clippy::panic)]
 
 use proptest::prelude::*;
 use proptest::test_runner::RngSeed;
+use std::collections::BTreeMap;
 use tbac::wire::{
     DaemonState, EncoderSample, ForceAssembler, ForceSample, Frame, FrameId, Layouts, Status,
     Telemetry, TorqueCommand, WireError,
@@ -15,84 +16,150 @@ fn l() -> Layouts {
     Layouts::default_fd()
 }
 
-#[test]
-fn golden_encoder_frame() {
-    let s = EncoderSample {
-        position_rad: 0.5,
-        velocity_rad_s: Some(-1.25),
-        status: 0x02,
-        counter: Some(7),
-    };
-    let f = l().encoder.encode(&s).unwrap();
-    assert_eq!(f.id, FrameId::standard(0x110));
-    assert_eq!(
-        f.payload(),
-        [
-            0, 0, 0, 0, 0, 0, 0xE0, 0x3F, 0, 0, 0xA0, 0xBF, 0x02, 0x07, 0, 0
-        ]
-    );
-    assert_eq!(l().encoder.decode(&f), Ok(s));
+/// One golden frame of `tests/fixtures/golden_frames.json`, shared with
+/// `tests/dbc_interop.py`, which checks the same bytes with cantools.
+#[derive(serde::Deserialize)]
+struct Fixture {
+    message: String,
+    id: u32,
+    data: String,
+    signals: BTreeMap<String, f64>,
+}
+
+fn fixtures() -> Vec<Fixture> {
+    serde_json::from_str(include_str!("fixtures/golden_frames.json")).unwrap()
+}
+
+fn hex(bytes: &[u8]) -> String {
+    bytes.iter().map(|b| format!("{b:02x}")).collect()
+}
+
+/// The fixture's values encoded by the daemon's layout.
+fn encode(fx: &Fixture) -> Frame {
+    let v = |name: &str| fx.signals[name];
+    let l = l();
+    match fx.message.as_str() {
+        "Encoder" => l
+            .encoder
+            .encode(&EncoderSample {
+                position_rad: v("Position"),
+                velocity_rad_s: Some(v("Velocity")),
+                status: v("EncoderStatus") as u64,
+                counter: Some(v("EncoderCounter") as u64),
+            })
+            .unwrap(),
+        "Force" => {
+            l.force
+                .encode(&ForceSample {
+                    force_nm: v("Force"),
+                    status: v("ForceStatus") as u64,
+                    counter: Some(v("ForceCounter") as u64),
+                })
+                .unwrap()
+                .0
+        }
+        "TorqueCommand" => l
+            .torque
+            .encode(&TorqueCommand {
+                torque_nm: v("Torque"),
+                enable: v("Enable") != 0.0,
+                counter: v("TorqueCounter") as u64,
+            })
+            .unwrap(),
+        "Status" => l
+            .status
+            .encode(&Status {
+                state: [
+                    DaemonState::Starting,
+                    DaemonState::Running,
+                    DaemonState::Fault,
+                    DaemonState::Stopped,
+                ][v("State") as usize],
+                fault_code: v("FaultCode") as u8,
+                cycle: v("Cycle") as u32,
+            })
+            .unwrap(),
+        "Telemetry" => l
+            .telemetry
+            .unwrap()
+            .encode(&Telemetry {
+                q_x: v("ProxyPosition"),
+                tau_star: v("TauStar"),
+                saturated: v("Saturated") != 0.0,
+            })
+            .unwrap(),
+        other => panic!("no message {other}"),
+    }
+}
+
+/// The fixture's bytes decoded by the daemon's layout, by signal name.
+fn decode(fx: &Fixture) -> BTreeMap<String, f64> {
+    let bytes: Vec<u8> = (0..fx.data.len())
+        .step_by(2)
+        .map(|i| u8::from_str_radix(&fx.data[i..i + 2], 16).unwrap())
+        .collect();
+    let f = Frame::new(FrameId::standard(fx.id), &bytes).unwrap();
+    let l = l();
+    let named = |pairs: &[(&str, f64)]| pairs.iter().map(|(k, v)| ((*k).to_owned(), *v)).collect();
+    match fx.message.as_str() {
+        "Encoder" => {
+            let s = l.encoder.decode(&f).unwrap();
+            named(&[
+                ("Position", s.position_rad),
+                ("Velocity", s.velocity_rad_s.unwrap()),
+                ("EncoderStatus", s.status as f64),
+                ("EncoderCounter", s.counter.unwrap() as f64),
+            ])
+        }
+        "Force" => {
+            let s = ForceAssembler::default()
+                .feed(&l.force, &f)
+                .unwrap()
+                .unwrap();
+            named(&[
+                ("Force", s.force_nm),
+                ("ForceStatus", s.status as f64),
+                ("ForceCounter", s.counter.unwrap() as f64),
+            ])
+        }
+        "TorqueCommand" => {
+            let c = l.torque.decode(&f).unwrap();
+            named(&[
+                ("Torque", c.torque_nm),
+                ("Enable", f64::from(u8::from(c.enable))),
+                ("TorqueCounter", c.counter as f64),
+            ])
+        }
+        "Status" => {
+            let s = l.status.decode(&f).unwrap();
+            named(&[
+                ("State", s.state as u8 as f64),
+                ("FaultCode", f64::from(s.fault_code)),
+                ("Cycle", f64::from(s.cycle)),
+            ])
+        }
+        "Telemetry" => {
+            let t = l.telemetry.unwrap().decode(&f).unwrap();
+            named(&[
+                ("ProxyPosition", t.q_x),
+                ("TauStar", t.tau_star),
+                ("Saturated", f64::from(u8::from(t.saturated))),
+            ])
+        }
+        other => panic!("no message {other}"),
+    }
 }
 
 #[test]
-fn golden_force_frame() {
-    let s = ForceSample {
-        force_nm: 2.0,
-        status: 1,
-        counter: Some(255),
-    };
-    let (f, none) = l().force.encode(&s).unwrap();
-    assert!(none.is_none());
-    assert_eq!(f.id, FrameId::standard(0x120));
-    assert_eq!(
-        f.payload(),
-        [0, 0, 0, 0, 0, 0, 0, 0x40, 0x01, 0xFF, 0, 0, 0, 0, 0, 0]
-    );
-    assert_eq!(ForceAssembler::default().feed(&l().force, &f), Ok(Some(s)));
-}
-
-#[test]
-fn golden_torque_status_and_telemetry_frames() {
-    let c = TorqueCommand {
-        torque_nm: -7.5,
-        enable: true,
-        counter: 42,
-    };
-    let f = l().torque.encode(&c).unwrap();
-    assert_eq!(f.id, FrameId::standard(0x130));
-    assert_eq!(
-        f.payload(),
-        [0, 0, 0, 0, 0, 0, 0x1E, 0xC0, 0x01, 0x2A, 0, 0, 0, 0, 0, 0]
-    );
-    assert_eq!(l().torque.decode(&f), Ok(c));
-
-    let s = Status {
-        state: DaemonState::Running,
-        fault_code: 0,
-        cycle: 0x0102_0304,
-    };
-    let f = l().status.encode(&s).unwrap();
-    assert_eq!(f.id, FrameId::standard(0x140));
-    assert_eq!(
-        f.payload(),
-        [0x01, 0x00, 0x04, 0x03, 0x02, 0x01, 0x00, 0x00]
-    );
-    assert_eq!(l().status.decode(&f), Ok(s));
-
-    let t = Telemetry {
-        q_x: 1.0,
-        tau_star: 10.0,
-        saturated: true,
-    };
-    let tl = l().telemetry.unwrap();
-    let f = tl.encode(&t).unwrap();
-    assert_eq!(
-        f.payload(),
-        [
-            0, 0, 0, 0, 0, 0, 0xF0, 0x3F, 0, 0, 0x20, 0x41, 0x01, 0, 0, 0
-        ]
-    );
-    assert_eq!(tl.decode(&f), Ok(t));
+fn golden_frames() {
+    let all = fixtures();
+    assert_eq!(all.len(), 5);
+    for fx in &all {
+        let f = encode(fx);
+        assert_eq!(f.id, FrameId::standard(fx.id), "{}", fx.message);
+        assert_eq!(hex(f.payload()), fx.data, "{}", fx.message);
+        assert_eq!(decode(fx), fx.signals, "{}", fx.message);
+    }
 }
 
 #[test]
