@@ -512,7 +512,7 @@ impl RawDaemon {
 
         let mut joints = Vec::new();
         for (prefix, j) in raw_joints {
-            if let Some(joint) = joint(&prefix, j, &self, base, &mut p, &mut warnings) {
+            if let Some(joint) = joint(&prefix, j, r.period_s, base, &mut p, &mut warnings) {
                 joints.push(joint);
             }
         }
@@ -599,11 +599,12 @@ impl RawDaemon {
     }
 }
 
-/// Validates one joint; its keys are reported under `prefix`.
+/// Validates one joint; its keys are reported under `prefix`; `period` is
+/// `realtime.period_s`, which the controller must share.
 fn joint(
     prefix: &str,
     j: RawJoint,
-    top: &RawDaemon,
+    period: f64,
     base: &Path,
     p: &mut Problems,
     warnings: &mut Vec<String>,
@@ -616,7 +617,6 @@ fn joint(
         }
     };
     let c = &j.controller;
-    let period = top.realtime.period_s;
     p.check(
         c.period_s == period,
         &format!("{prefix}controller.period_s"),

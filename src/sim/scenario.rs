@@ -74,7 +74,7 @@ pub struct RawDrive {
 
 /// `[compliance]`: the motor (encoder side) and the link (sensor side)
 /// joined by a spring-damper; Remarks 1–3 of the paper.
-#[derive(Clone, Debug, Deserialize, PartialEq)]
+#[derive(Clone, Copy, Debug, Deserialize, PartialEq)]
 #[serde(deny_unknown_fields)]
 pub struct RawCompliance {
     /// Link-side share of `plant.inertia` [kg m²].

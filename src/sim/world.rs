@@ -192,7 +192,7 @@ impl World {
         let p = &self.sc.plant;
         let (inertia, damping, friction) = (p.inertia, p.damping, p.coulomb_friction);
         let external = self.link_forces(t);
-        match self.sc.compliance.clone() {
+        match self.sc.compliance {
             None => {
                 let force = self.tau_applied + external;
                 self.v_m = implicit_velocity(inertia, damping, friction, self.v_m, force, dt);
