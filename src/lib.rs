@@ -8,12 +8,18 @@
 //!   controller and the simulated plant;
 //! - [`config`]: the TOML configuration, read in two stages (raw serde
 //!   structs, then validated types the core trusts);
+//! - [`wire`]: CAN frames ⇄ typed samples, layouts described by data (pure);
+//! - [`safety`]: the independent torque-limit and input monitor, a pure
+//!   state machine between the controller and the bus;
+//! - [`sim`]: the simulated joint and its surroundings, closed-loop runs
+//!   and their metrics (pure);
 //! - [`tools`]: the offline commands of the `tbac` binary, as library
 //!   functions over readers and writers so they can be tested in-process.
 
 pub mod config;
 pub mod control;
 pub mod math;
+pub mod safety;
 pub mod sim;
 pub mod tools;
 pub mod wire;

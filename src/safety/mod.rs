@@ -1,0 +1,640 @@
+//! The independent safety monitor: a pure state machine between the
+//! controller and the bus.
+//!
+//! It trusts nothing upstream. Each cycle it is shown the fresh samples
+//! (if any), whether the cycle missed its deadline and what the bus
+//! reported ([`Monitor::observe`]); then every torque the controller
+//! proposes passes through [`Monitor::command`], which checks it against
+//! the hard limits and the rate limit on its own and returns the torque to
+//! send. Any breach latches a [`Fault`]: from then on only zero torque (or
+//! a bounded ramp to zero) leaves, every cycle, while the loop keeps
+//! running and reporting. A fault is cleared only by an explicit reset
+//! request, and only when every input is healthy again; the daemon then
+//! restarts the controller at rest at the measured position.
+//!
+//! No I/O, no clock (time is the cycle count), no allocation.
+
+use crate::config::daemon::{FaultReaction, Safety};
+use crate::wire::{DaemonState, EncoderSample, ForceSample};
+use std::fmt;
+
+/// What the bus reported this cycle.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum BusFault {
+    /// An error frame was received.
+    ErrorFrame,
+    /// The controller went error-passive.
+    ErrorPassive,
+    /// The controller went bus-off.
+    BusOff,
+    /// Sending failed: no buffer space (ENOBUFS).
+    NoBuffers,
+}
+
+/// Why the monitor latched a fault. Each has a code for the status frame.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub enum Fault {
+    /// The controller proposed NaN or ∞.
+    TorqueNotFinite,
+    /// The proposed torque is outside the hard limits [Nm].
+    TorqueLimit(f64),
+    /// The proposed torque changed faster than the limit [Nm/s].
+    TorqueRate(f64),
+    /// No fresh encoder sample for this many cycles.
+    EncoderStale(u32),
+    /// No fresh force sample for this many cycles.
+    ForceStale(u32),
+    /// The joint is outside its limits [rad].
+    PositionLimit(f64),
+    /// Consecutive encoder samples imply this speed [rad/s].
+    VelocityLimit(f64),
+    /// The force is outside the sensor's range [Nm].
+    ForceRange(f64),
+    /// The sensor reports saturation (status bit 0).
+    ForceSaturated,
+    /// The drive reports these status bits.
+    DriveStatus(u64),
+    /// Deadlines missed in a row.
+    DeadlineMisses(u32),
+    /// The bus.
+    Bus(BusFault),
+    /// The controller refused a step (non-finite input or overflow).
+    Controller,
+}
+
+impl Fault {
+    /// The fault code sent in the status frame (0 is "no fault").
+    pub fn code(&self) -> u8 {
+        match self {
+            Fault::TorqueNotFinite => 1,
+            Fault::TorqueLimit(_) => 2,
+            Fault::TorqueRate(_) => 3,
+            Fault::EncoderStale(_) => 4,
+            Fault::ForceStale(_) => 5,
+            Fault::PositionLimit(_) => 6,
+            Fault::VelocityLimit(_) => 7,
+            Fault::ForceRange(_) => 8,
+            Fault::ForceSaturated => 9,
+            Fault::DriveStatus(_) => 10,
+            Fault::DeadlineMisses(_) => 11,
+            Fault::Bus(_) => 12,
+            Fault::Controller => 13,
+        }
+    }
+}
+
+impl fmt::Display for Fault {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        match self {
+            Fault::TorqueNotFinite => write!(f, "commanded torque is not finite"),
+            Fault::TorqueLimit(t) => write!(f, "commanded torque {t} Nm outside the hard limits"),
+            Fault::TorqueRate(r) => {
+                write!(f, "commanded torque changes at {r} Nm/s, over the limit")
+            }
+            Fault::EncoderStale(n) => write!(f, "no fresh encoder sample for {n} cycles"),
+            Fault::ForceStale(n) => write!(f, "no fresh force sample for {n} cycles"),
+            Fault::PositionLimit(q) => write!(f, "joint at {q} rad, outside its limits"),
+            Fault::VelocityLimit(v) => write!(f, "encoder jump implies {v} rad/s, over the limit"),
+            Fault::ForceRange(x) => write!(f, "force {x} Nm outside the sensor's range"),
+            Fault::ForceSaturated => write!(f, "the force sensor reports saturation"),
+            Fault::DriveStatus(b) => write!(f, "the drive reports status bits {b:#x}"),
+            Fault::DeadlineMisses(n) => write!(f, "{n} deadline misses in a row"),
+            Fault::Bus(b) => write!(f, "bus: {b:?}"),
+            Fault::Controller => write!(f, "the controller refused the inputs"),
+        }
+    }
+}
+
+/// What the monitor lets out this cycle.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct Command {
+    /// Torque to send [Nm].
+    pub torque_nm: f64,
+    /// Drive enable bit.
+    pub enable: bool,
+}
+
+/// Why a reset request was refused.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub enum ResetRefused {
+    /// Nothing to reset.
+    NotFaulted,
+    /// An input is still unhealthy.
+    Unhealthy(Fault),
+}
+
+/// The monitor's state.
+#[derive(Clone, Debug, PartialEq)]
+pub struct Monitor {
+    limits: Safety,
+    period_s: f64,
+    state: DaemonState,
+    fault: Option<Fault>,
+    /// Cycles since the last fresh sample; `None` before the first.
+    encoder_age: Option<u32>,
+    force_age: Option<u32>,
+    last_position: Option<f64>,
+    misses: u32,
+    /// The torque last let out [Nm], for the rate check and the ramp.
+    last_torque: f64,
+    /// Zero-torque (or ramp) cycles sent since the fault.
+    fault_cycles: u32,
+    /// Torque at the moment of the fault, where a ramp starts [Nm].
+    ramp_from: f64,
+    /// The worst current input problem, even when no fault is latched.
+    unhealthy: Option<Fault>,
+}
+
+impl Monitor {
+    /// A monitor for one joint at period `period_s` [s], in state Starting.
+    pub fn new(limits: Safety, period_s: f64) -> Monitor {
+        Monitor {
+            limits,
+            period_s,
+            state: DaemonState::Starting,
+            fault: None,
+            encoder_age: None,
+            force_age: None,
+            last_position: None,
+            misses: 0,
+            last_torque: 0.0,
+            fault_cycles: 0,
+            ramp_from: 0.0,
+            unhealthy: None,
+        }
+    }
+
+    /// Starting (inputs not yet fresh), Running, Fault or Stopped.
+    pub fn state(&self) -> DaemonState {
+        self.state
+    }
+
+    /// The latched fault, if any.
+    pub fn fault(&self) -> Option<Fault> {
+        self.fault
+    }
+
+    /// Whether the controller may step this cycle: only while Running.
+    pub fn may_step(&self) -> bool {
+        self.state == DaemonState::Running
+    }
+
+    /// Checks this cycle's inputs: the samples that arrived fresh (already
+    /// decoded and counter-checked by the wire layer), whether the cycle
+    /// missed its deadline, and what the bus reported. Latches a fault on
+    /// any breach; moves Starting to Running once both inputs are fresh.
+    pub fn observe(
+        &mut self,
+        encoder: Option<&EncoderSample>,
+        force: Option<&ForceSample>,
+        deadline_missed: bool,
+        bus: Option<BusFault>,
+    ) {
+        let l = &self.limits;
+        let mut problem = None;
+        let mut note = |f: Fault| {
+            problem.get_or_insert(f);
+        };
+
+        // Cycles since the previous encoder sample, for the jump check.
+        let gap = self.encoder_age.map(|a| a.saturating_add(1));
+        if let Some(e) = encoder {
+            let q = e.position_rad;
+            if !(l.position_min..=l.position_max).contains(&q) {
+                note(Fault::PositionLimit(q));
+            }
+            if let (Some(q0), Some(gap)) = (self.last_position, gap) {
+                let v = (q - q0) / (f64::from(gap) * self.period_s);
+                if v.abs() > l.velocity_max {
+                    note(Fault::VelocityLimit(v));
+                }
+            }
+            if let Some(v) = e.velocity_rad_s
+                && v.abs() > l.velocity_max
+            {
+                note(Fault::VelocityLimit(v));
+            }
+            if e.status != 0 {
+                note(Fault::DriveStatus(e.status));
+            }
+            self.last_position = Some(q);
+        }
+        if let Some(f) = force {
+            if f.force_nm.is_nan() || f.force_nm.abs() > l.force_max {
+                note(Fault::ForceRange(f.force_nm));
+            }
+            if f.status & 1 != 0 {
+                note(Fault::ForceSaturated);
+            }
+        }
+        let age = |fresh: bool, age: Option<u32>| {
+            if fresh {
+                Some(0)
+            } else {
+                age.map(|a| a.saturating_add(1))
+            }
+        };
+        self.encoder_age = age(encoder.is_some(), self.encoder_age);
+        self.force_age = age(force.is_some(), self.force_age);
+        if let Some(a) = self.encoder_age
+            && a > l.encoder_stale_cycles
+        {
+            note(Fault::EncoderStale(a));
+        }
+        if let Some(a) = self.force_age
+            && a > l.force_stale_cycles
+        {
+            note(Fault::ForceStale(a));
+        }
+        self.misses = if deadline_missed {
+            self.misses.saturating_add(1)
+        } else {
+            0
+        };
+        if self.misses >= l.deadline_misses_max {
+            note(Fault::DeadlineMisses(self.misses));
+        }
+        if let Some(b) = bus {
+            note(Fault::Bus(b));
+        }
+        self.unhealthy = problem;
+
+        match (self.state, problem) {
+            (DaemonState::Running, Some(f)) => self.latch(f),
+            // Starting waits for both inputs: staleness is not yet a
+            // fault, anything else is.
+            (DaemonState::Starting, Some(f))
+                if !matches!(f, Fault::EncoderStale(_) | Fault::ForceStale(_)) =>
+            {
+                self.latch(f)
+            }
+            (DaemonState::Starting, None) if self.fresh() => self.state = DaemonState::Running,
+            _ => {}
+        }
+    }
+
+    /// Whether both inputs are fresh within their staleness limits.
+    fn fresh(&self) -> bool {
+        self.encoder_age
+            .is_some_and(|a| a <= self.limits.encoder_stale_cycles)
+            && self
+                .force_age
+                .is_some_and(|a| a <= self.limits.force_stale_cycles)
+    }
+
+    /// Latches `fault` (the first one stays) and starts the reaction.
+    pub fn latch(&mut self, fault: Fault) {
+        if self.state == DaemonState::Fault || self.state == DaemonState::Stopped {
+            return;
+        }
+        self.state = DaemonState::Fault;
+        self.fault = Some(fault);
+        self.fault_cycles = 0;
+        self.ramp_from = self.last_torque;
+    }
+
+    /// Passes the controller's proposed torque (or `None` when it did not
+    /// step) through the checks and returns what to send. While not
+    /// Running, the proposal is ignored.
+    pub fn command(&mut self, proposed: Option<f64>) -> Command {
+        let l = &self.limits;
+        if self.state == DaemonState::Running {
+            match proposed {
+                None => self.latch(Fault::Controller),
+                Some(t) if !t.is_finite() => self.latch(Fault::TorqueNotFinite),
+                Some(t) if t < l.torque_min || t > l.torque_max => {
+                    self.latch(Fault::TorqueLimit(t))
+                }
+                Some(t) => {
+                    let rate = (t - self.last_torque) / self.period_s;
+                    if rate.abs() > l.torque_rate_max {
+                        self.latch(Fault::TorqueRate(rate));
+                    } else {
+                        self.last_torque = t;
+                        return Command {
+                            torque_nm: t,
+                            enable: true,
+                        };
+                    }
+                }
+            }
+        }
+        let out = match (self.state, self.limits.fault_reaction) {
+            (DaemonState::Fault, FaultReaction::Ramp(ramp_s)) => {
+                // Linear to zero over ramp_s, never above the hard limits.
+                let cycles = (ramp_s / self.period_s).ceil().max(1.0);
+                let left = 1.0 - f64::from(self.fault_cycles + 1) / cycles;
+                let t = (self.ramp_from * left.max(0.0))
+                    .clamp(self.limits.torque_min, self.limits.torque_max);
+                Command {
+                    torque_nm: t,
+                    enable: t != 0.0,
+                }
+            }
+            _ => Command {
+                torque_nm: 0.0,
+                enable: false,
+            },
+        };
+        if self.state == DaemonState::Fault {
+            self.fault_cycles = self.fault_cycles.saturating_add(1);
+        }
+        self.last_torque = out.torque_nm;
+        out
+    }
+
+    /// Clears the fault if every input is healthy now. The monitor goes
+    /// back to Starting; the caller must restart the controller at rest at
+    /// the measured position (bumpless: τ starts at 0).
+    pub fn reset(&mut self) -> Result<(), ResetRefused> {
+        if self.state != DaemonState::Fault {
+            return Err(ResetRefused::NotFaulted);
+        }
+        if let Some(f) = self.unhealthy {
+            return Err(ResetRefused::Unhealthy(f));
+        }
+        if !self.fresh() {
+            let stale = if self
+                .encoder_age
+                .is_none_or(|a| a > self.limits.encoder_stale_cycles)
+            {
+                Fault::EncoderStale(self.encoder_age.unwrap_or(u32::MAX))
+            } else {
+                Fault::ForceStale(self.force_age.unwrap_or(u32::MAX))
+            };
+            return Err(ResetRefused::Unhealthy(stale));
+        }
+        self.state = DaemonState::Starting;
+        self.fault = None;
+        self.misses = 0;
+        self.last_torque = 0.0;
+        Ok(())
+    }
+
+    /// Shutdown: zero torque from now on, whatever happens.
+    pub fn stop(&mut self) {
+        self.state = DaemonState::Stopped;
+        self.last_torque = 0.0;
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use proptest::prelude::*;
+
+    const T: f64 = 0.001;
+
+    fn limits(reaction: FaultReaction) -> Safety {
+        Safety {
+            torque_min: -8.0,
+            torque_max: 8.0,
+            torque_rate_max: 3000.0,
+            position_min: -2.0,
+            position_max: 2.0,
+            velocity_max: 4.0,
+            force_max: 40.0,
+            encoder_stale_cycles: 3,
+            force_stale_cycles: 3,
+            deadline_misses_max: 3,
+            fault_reaction: reaction,
+            zero_repeat_cycles: 10,
+        }
+    }
+
+    fn enc(q: f64) -> EncoderSample {
+        EncoderSample {
+            position_rad: q,
+            velocity_rad_s: None,
+            status: 0,
+            counter: None,
+        }
+    }
+
+    fn force(f: f64) -> ForceSample {
+        ForceSample {
+            force_nm: f,
+            status: 0,
+            counter: None,
+        }
+    }
+
+    /// A monitor that has seen healthy inputs and is Running.
+    fn running() -> Monitor {
+        let mut m = Monitor::new(limits(FaultReaction::Zero), T);
+        assert_eq!(m.command(Some(1.0)).torque_nm, 0.0, "zero while starting");
+        m.observe(Some(&enc(0.0)), Some(&force(0.0)), false, None);
+        assert_eq!(m.state(), DaemonState::Running);
+        m
+    }
+
+    fn healthy_cycle(m: &mut Monitor, q: f64) {
+        m.observe(Some(&enc(q)), Some(&force(0.0)), false, None);
+    }
+
+    fn assert_fault(m: &mut Monitor, code: u8) {
+        assert_eq!(m.state(), DaemonState::Fault, "{:?}", m.fault());
+        assert_eq!(m.fault().map(|f| f.code()), Some(code), "{:?}", m.fault());
+        for _ in 0..20 {
+            let c = m.command(Some(5.0));
+            assert_eq!((c.torque_nm, c.enable), (0.0, false));
+        }
+    }
+
+    #[test]
+    fn healthy_commands_pass() {
+        let mut m = running();
+        let c = m.command(Some(2.0));
+        assert_eq!((c.torque_nm, c.enable), (2.0, true));
+        healthy_cycle(&mut m, 0.001);
+        assert_eq!(m.command(Some(-0.5)).torque_nm, -0.5);
+    }
+
+    #[test]
+    fn each_torque_fault() {
+        let mut m = running();
+        m.command(Some(f64::NAN));
+        assert_fault(&mut m, 1);
+        let mut m = running();
+        m.command(Some(8.5));
+        assert_fault(&mut m, 2);
+        let mut m = running();
+        m.command(Some(2.0));
+        healthy_cycle(&mut m, 0.0);
+        m.command(Some(6.0)); // 4 Nm in 1 ms = 4000 Nm/s
+        assert_fault(&mut m, 3);
+        let mut m = running();
+        m.command(None);
+        assert_fault(&mut m, 13);
+    }
+
+    #[test]
+    fn each_input_fault() {
+        let mut m = running();
+        for _ in 0..4 {
+            m.observe(None, Some(&force(0.0)), false, None);
+        }
+        assert_fault(&mut m, 4);
+        let mut m = running();
+        for _ in 0..3 {
+            m.observe(Some(&enc(0.0)), None, false, None);
+        }
+        assert_eq!(m.state(), DaemonState::Running, "3 cycles is still fresh");
+        m.observe(Some(&enc(0.0)), None, false, None);
+        assert_fault(&mut m, 5);
+
+        let mut m = running();
+        healthy_cycle(&mut m, 2.5);
+        assert_fault(&mut m, 6);
+        let mut m = running();
+        healthy_cycle(&mut m, 0.005); // 5 rad/s over one cycle
+        assert_fault(&mut m, 7);
+        let mut m = running();
+        m.observe(None, Some(&force(0.0)), false, None);
+        healthy_cycle(&mut m, 0.007); // 3.5 rad/s over the two-cycle gap
+        assert_eq!(m.state(), DaemonState::Running);
+        let mut m = running();
+        let mut e = enc(0.0);
+        e.velocity_rad_s = Some(-4.5);
+        m.observe(Some(&e), Some(&force(0.0)), false, None);
+        assert_fault(&mut m, 7);
+        let mut m = running();
+        e = enc(0.0);
+        e.status = 0x4;
+        m.observe(Some(&e), Some(&force(0.0)), false, None);
+        assert_fault(&mut m, 10);
+
+        let mut m = running();
+        m.observe(Some(&enc(0.0)), Some(&force(41.0)), false, None);
+        assert_fault(&mut m, 8);
+        let mut m = running();
+        let mut f = force(1.0);
+        f.status = 1;
+        m.observe(Some(&enc(0.0)), Some(&f), false, None);
+        assert_fault(&mut m, 9);
+    }
+
+    #[test]
+    fn deadline_misses_must_be_consecutive() {
+        let mut m = running();
+        for missed in [true, true, false, true, true] {
+            m.observe(Some(&enc(0.0)), Some(&force(0.0)), missed, None);
+        }
+        assert_eq!(m.state(), DaemonState::Running);
+        m.observe(Some(&enc(0.0)), Some(&force(0.0)), true, None);
+        assert_fault(&mut m, 11);
+    }
+
+    #[test]
+    fn bus_faults() {
+        for b in [
+            BusFault::ErrorFrame,
+            BusFault::ErrorPassive,
+            BusFault::BusOff,
+            BusFault::NoBuffers,
+        ] {
+            let mut m = running();
+            m.observe(Some(&enc(0.0)), Some(&force(0.0)), false, Some(b));
+            assert_fault(&mut m, 12);
+        }
+    }
+
+    #[test]
+    fn a_fault_stays_latched_until_a_healthy_reset() {
+        let mut m = running();
+        m.observe(None, None, false, None);
+        m.observe(None, None, false, None);
+        m.observe(None, None, false, None);
+        m.observe(None, None, false, None);
+        assert_eq!(m.fault(), Some(Fault::EncoderStale(4)));
+        // Still stale: refused, and the fault stays.
+        assert!(matches!(
+            m.reset(),
+            Err(ResetRefused::Unhealthy(Fault::EncoderStale(_)))
+        ));
+        assert_fault(&mut m, 4);
+        // Inputs come back: still latched until asked.
+        healthy_cycle(&mut m, 0.0);
+        assert_eq!(m.state(), DaemonState::Fault);
+        assert_eq!(m.reset(), Ok(()));
+        assert_eq!(m.state(), DaemonState::Starting);
+        assert_eq!(m.command(Some(1.0)).torque_nm, 0.0);
+        healthy_cycle(&mut m, 0.0);
+        assert_eq!(m.state(), DaemonState::Running);
+        // Bumpless: the rate check starts again from 0 Nm.
+        assert_eq!(m.command(Some(2.9)).torque_nm, 2.9);
+        assert_eq!(m.reset(), Err(ResetRefused::NotFaulted));
+    }
+
+    #[test]
+    fn ramp_reaction_goes_to_zero_within_its_time() {
+        let mut m = Monitor::new(limits(FaultReaction::Ramp(0.01)), T);
+        m.observe(Some(&enc(0.0)), Some(&force(0.0)), false, None);
+        let mut t = 0.0;
+        for _ in 0..4 {
+            t += 2.0;
+            m.command(Some(t));
+            healthy_cycle(&mut m, 0.0);
+        }
+        m.command(Some(f64::INFINITY));
+        let mut last = 8.0f64;
+        let mut out = Vec::new();
+        for _ in 0..15 {
+            let c = m.command(Some(8.0));
+            assert!(c.torque_nm.abs() <= last.abs() && c.torque_nm >= 0.0);
+            last = c.torque_nm;
+            out.push(c.torque_nm);
+        }
+        assert!(out[0] > 0.0 && out[0] < 8.0, "{out:?}");
+        assert_eq!(out[9], 0.0, "zero after ramp_s / T cycles: {out:?}");
+        assert!(out[10..].iter().all(|&t| t == 0.0));
+    }
+
+    #[test]
+    fn stop_means_zero() {
+        let mut m = running();
+        m.stop();
+        healthy_cycle(&mut m, 0.0);
+        assert_eq!(m.command(Some(3.0)).torque_nm, 0.0);
+        assert_eq!(m.state(), DaemonState::Stopped);
+    }
+
+    proptest! {
+        #![proptest_config(ProptestConfig {
+            cases: 500,
+            rng_seed: proptest::test_runner::RngSeed::Fixed(0x7bac_0006),
+            failure_persistence: None,
+            ..ProptestConfig::default()
+        })]
+
+        /// Whatever the inputs and proposals, what leaves is finite, inside
+        /// the hard limits, within the rate limit while Running, and zero
+        /// on every cycle after a fault until a reset succeeds.
+        #[test]
+        fn nothing_unsafe_ever_leaves(cycles in prop::collection::vec((
+            prop::option::of(-3.0..3.0f64), prop::option::of(-50.0..50.0f64),
+            any::<bool>(), prop::option::of(prop_oneof![Just(f64::NAN), Just(f64::INFINITY), -20.0..20.0f64]),
+            0..20u8,
+        ), 1..300)) {
+            let l = limits(FaultReaction::Zero);
+            let mut m = Monitor::new(l.clone(), T);
+            let mut prev = 0.0;
+            for (q, f, missed, tau, action) in cycles {
+                m.observe(q.map(enc).as_ref(), f.map(force).as_ref(), missed && action < 4, None);
+                if action == 19 {
+                    let _ = m.reset();
+                }
+                let was_faulted = m.state() == DaemonState::Fault;
+                let c = m.command(tau);
+                prop_assert!(c.torque_nm.is_finite());
+                prop_assert!(c.torque_nm >= l.torque_min && c.torque_nm <= l.torque_max);
+                if was_faulted || m.state() != DaemonState::Running {
+                    prop_assert_eq!(c.torque_nm, 0.0);
+                } else {
+                    prop_assert!(((c.torque_nm - prev) / T).abs() <= l.torque_rate_max);
+                }
+                prev = c.torque_nm;
+            }
+        }
+    }
+}
