@@ -9,6 +9,8 @@
 //! - [`config`]: the TOML configuration, read in two stages (raw serde
 //!   structs, then validated types the core trusts);
 //! - [`wire`]: CAN frames ⇄ typed samples, layouts described by data (pure);
+//! - [`bus`]: the CAN bus as a small trait: SocketCAN, an in-process
+//!   loopback, a seeded fault injector and a `candump -l` tracer;
 //! - [`safety`]: the independent torque-limit and input monitor, a pure
 //!   state machine between the controller and the bus;
 //! - [`sim`]: the simulated joint and its surroundings, closed-loop runs
@@ -16,6 +18,7 @@
 //! - [`tools`]: the offline commands of the `tbac` binary, as library
 //!   functions over readers and writers so they can be tested in-process.
 
+pub mod bus;
 pub mod config;
 pub mod control;
 pub mod math;
