@@ -21,6 +21,7 @@
 pub mod bus;
 pub mod config;
 pub mod control;
+pub mod daemon;
 pub mod math;
 pub mod safety;
 pub mod sim;

@@ -8,6 +8,7 @@
 
 pub mod metrics;
 pub mod scenario;
+pub mod servo;
 pub mod world;
 
 pub use scenario::{RawScenario, Scenario};

@@ -1,0 +1,259 @@
+//! The daemon's cycle, sans I/O: frames in, frames and a record out.
+//!
+//! [`JointLoop`] holds everything one joint needs between cycles: its
+//! layouts and counter checks, the safety monitor, the controller state.
+//! Frames are fed to [`JointLoop::accept`] as they arrive (bad ones are
+//! refused and counted, never acted on); [`JointLoop::cycle`] then runs
+//! one control cycle: the monitor checks the inputs, the controller steps
+//! if the monitor allows it, the monitor checks the torque, and the torque
+//! command and status frames come out with a [`Record`] for telemetry.
+//! No allocation, no clock, no I/O: the runner owns those.
+
+pub mod run;
+
+use crate::config::daemon::Joint;
+use crate::control::{Gains, Input, State};
+use crate::safety::{BusFault, Monitor};
+use crate::wire::{
+    DaemonState, EncoderSample, ForceAssembler, ForceSample, Frame, Layouts, Sequence, Status,
+    TorqueCommand, WireError,
+};
+
+/// What an accepted frame was.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Accepted {
+    /// A fresh encoder sample.
+    Encoder,
+    /// A fresh, whole force sample.
+    Force,
+    /// Half of a split force sample.
+    Partial,
+    /// Not one of this joint's input frames.
+    NotMine,
+}
+
+/// Counts of refused frames, by reason.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
+pub struct Refused {
+    /// Wrong payload length.
+    pub length: u64,
+    /// Repeated or stale counter, or unmatched halves.
+    pub counter: u64,
+    /// Non-finite or out-of-range values.
+    pub value: u64,
+    /// Frames lost, from counter jumps.
+    pub lost: u64,
+}
+
+/// One cycle's telemetry: the leading columns are those of `tbac sim`.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct Record {
+    /// Cycle number.
+    pub cycle: u64,
+    /// q_s [rad] (the last encoder sample).
+    pub q_s: f64,
+    /// q_x [rad].
+    pub q_x: f64,
+    /// τ sent [Nm].
+    pub tau: f64,
+    /// f [Nm] (the last force sample).
+    pub f: f64,
+    /// f_d [Nm].
+    pub f_d: f64,
+    /// τ* [Nm].
+    pub tau_star: f64,
+    /// Whether τ was saturated.
+    pub saturated: bool,
+    /// The monitor's state after the cycle.
+    pub state: DaemonState,
+    /// Its fault code (0: none).
+    pub fault_code: u8,
+}
+
+/// The frames one cycle sends.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct Output {
+    /// Torque command.
+    pub torque: Frame,
+    /// Status / heartbeat.
+    pub status: Frame,
+    /// Telemetry.
+    pub record: Record,
+}
+
+/// One joint's loop state.
+#[derive(Clone, Debug)]
+pub struct JointLoop {
+    layouts: Layouts,
+    gains: Gains,
+    monitor: Monitor,
+    encoder_seq: Sequence,
+    force_seq: Sequence,
+    force_asm: ForceAssembler,
+    fresh_encoder: Option<EncoderSample>,
+    fresh_force: Option<ForceSample>,
+    last_q: f64,
+    last_f: f64,
+    controller: Option<State>,
+    f_d: f64,
+    counter: u64,
+    refused: Refused,
+}
+
+impl JointLoop {
+    /// The loop for `joint` at period `period_s` [s].
+    pub fn new(joint: &Joint, period_s: f64) -> JointLoop {
+        JointLoop {
+            layouts: joint.layouts,
+            gains: joint.gains,
+            monitor: Monitor::new(joint.safety.clone(), period_s),
+            encoder_seq: Sequence::default(),
+            force_seq: Sequence::default(),
+            force_asm: ForceAssembler::default(),
+            fresh_encoder: None,
+            fresh_force: None,
+            last_q: 0.0,
+            last_f: 0.0,
+            controller: None,
+            f_d: 0.0,
+            counter: 0,
+            refused: Refused::default(),
+        }
+    }
+
+    /// The layouts.
+    pub fn layouts(&self) -> &Layouts {
+        &self.layouts
+    }
+
+    /// The monitor (state, fault).
+    pub fn monitor(&self) -> &Monitor {
+        &self.monitor
+    }
+
+    /// Refused frames so far.
+    pub fn refused(&self) -> Refused {
+        self.refused
+    }
+
+    /// Feeds one received frame. Frames of other ids are `NotMine`; bad
+    /// frames are refused, counted, and leave no trace in the inputs.
+    pub fn accept(&mut self, frame: &Frame) -> Result<Accepted, WireError> {
+        let r = self.accept_inner(frame);
+        if let Err(e) = r {
+            match e {
+                WireError::WrongLength { .. } => self.refused.length += 1,
+                WireError::Repeated { .. }
+                | WireError::Stale { .. }
+                | WireError::Unmatched { .. } => self.refused.counter += 1,
+                WireError::NonFinite { .. } | WireError::OutOfRange { .. } => {
+                    self.refused.value += 1
+                }
+                WireError::UnknownId(_) => {}
+            }
+        }
+        r
+    }
+
+    fn accept_inner(&mut self, frame: &Frame) -> Result<Accepted, WireError> {
+        let l = &self.layouts;
+        if frame.id == l.encoder.msg.id {
+            let s = l.encoder.decode(frame)?;
+            if let (Some(c), Some(sig)) = (s.counter, l.encoder.counter) {
+                self.refused.lost += self.encoder_seq.accept(frame.id, c, sig.length)?;
+            }
+            self.fresh_encoder = Some(s);
+            return Ok(Accepted::Encoder);
+        }
+        if l.force.ids().any(|id| id == frame.id) {
+            let Some(s) = self.force_asm.feed(&l.force, frame)? else {
+                return Ok(Accepted::Partial);
+            };
+            let bits = l.force.a.counter.map_or(8, |c| c.length);
+            if let Some(c) = s.counter {
+                self.refused.lost += self.force_seq.accept(frame.id, c, bits)?;
+            }
+            self.fresh_force = Some(s);
+            return Ok(Accepted::Force);
+        }
+        Ok(Accepted::NotMine)
+    }
+
+    /// Asks the monitor to clear its fault; see [`Monitor::reset`].
+    pub fn reset(&mut self) -> Result<(), crate::safety::ResetRefused> {
+        self.monitor.reset()?;
+        // Restart bumplessly at the next measured position.
+        self.controller = None;
+        self.encoder_seq.reset();
+        self.force_seq.reset();
+        Ok(())
+    }
+
+    /// Shutdown: zero torque from now on.
+    pub fn stop(&mut self) {
+        self.monitor.stop();
+    }
+
+    /// One control cycle with the inputs that arrived since the last.
+    pub fn cycle(
+        &mut self,
+        cycle: u64,
+        deadline_missed: bool,
+        bus: Option<BusFault>,
+    ) -> Result<Output, WireError> {
+        let (enc, force) = (self.fresh_encoder.take(), self.fresh_force.take());
+        self.monitor
+            .observe(enc.as_ref(), force.as_ref(), deadline_missed, bus);
+        if let Some(e) = enc {
+            self.last_q = e.position_rad;
+        }
+        if let Some(f) = force {
+            self.last_f = f.force_nm;
+        }
+        let mut diag = None;
+        if self.monitor.may_step() {
+            let input = Input {
+                q_s: self.last_q,
+                f: self.last_f,
+                f_d: self.f_d,
+            };
+            let state = self.controller.or_else(|| State::at_rest(self.last_q));
+            if let Some(Ok((next, d))) = state.map(|s| s.step(&self.gains, input)) {
+                self.controller = Some(next);
+                diag = Some(d);
+            }
+        } else {
+            // Not running: the controller restarts at rest when it may.
+            self.controller = None;
+        }
+        let cmd = self.monitor.command(diag.map(|d| d.tau));
+        self.counter = self.counter.wrapping_add(1);
+        let torque = self.layouts.torque.encode(&TorqueCommand {
+            torque_nm: cmd.torque_nm,
+            enable: cmd.enable,
+            counter: self.counter,
+        })?;
+        let fault_code = self.monitor.fault().map_or(0, |f| f.code());
+        let status = self.layouts.status.encode(&Status {
+            state: self.monitor.state(),
+            fault_code,
+            cycle: cycle as u32,
+        })?;
+        Ok(Output {
+            torque,
+            status,
+            record: Record {
+                cycle,
+                q_s: self.last_q,
+                q_x: diag.map_or(self.last_q, |d| d.q_x),
+                tau: cmd.torque_nm,
+                f: self.last_f,
+                f_d: self.f_d,
+                tau_star: diag.map_or(0.0, |d| d.tau_star),
+                saturated: diag.is_some_and(|d| d.saturated),
+                state: self.monitor.state(),
+                fault_code,
+            },
+        })
+    }
+}

@@ -1,0 +1,94 @@
+//! The daemon's loop, unchanged, against the simulated servo and sensor
+//! over the in-process bus, in lock-step: the run is the offline `tbac sim`
+//! run bit for bit. The bus and the loop add nothing.
+
+// Helpers outside #[test] functions unwrap too: a failed unwrap is a failed test.
+#![allow(clippy::unwrap_used)]
+
+use crossbeam::queue::ArrayQueue;
+use std::path::Path;
+use std::sync::atomic::AtomicBool;
+use std::time::Duration;
+use tbac::bus::loopback;
+use tbac::config::{DaemonConfig, RawDaemon, load_scenario};
+use tbac::control::Variant;
+use tbac::daemon::run::FrameLoop;
+use tbac::daemon::{JointLoop, Record};
+use tbac::sim::servo::Servo;
+use tbac::sim::simulate;
+
+const ROOT: &str = env!("CARGO_MANIFEST_DIR");
+
+/// config/vcan.toml with a torque-rate limit that lets the paper's
+/// controllers switch between the bounds of F in one period, as they do.
+fn config(variant: Variant) -> DaemonConfig {
+    let text = std::fs::read_to_string(Path::new(ROOT).join("config/vcan.toml")).unwrap();
+    let text = text
+        .replacen("torque_rate_max = 3000.0", "torque_rate_max = 1e5", 1)
+        .replacen(
+            "variant = \"cPABC\"",
+            &format!("variant = \"{}\"", variant.name()),
+            1,
+        );
+    RawDaemon::parse(&text)
+        .unwrap()
+        .validate(Path::new(ROOT))
+        .unwrap()
+}
+
+fn run(exp: u32, variant: Variant) -> (Vec<Record>, Vec<tbac::sim::Sample>) {
+    let cfg = config(variant);
+    let scenario =
+        load_scenario(&Path::new(ROOT).join(format!("config/scenarios/exp{exp}.toml"))).unwrap();
+    let joint = &cfg.joints[0];
+    let offline = simulate(&joint.gains, &scenario).unwrap();
+
+    let (daemon_end, mut servo_end) = loopback();
+    let mut servo = Servo::new(&scenario, cfg.period_s, joint.layouts).unwrap();
+    let steps = servo.world().steps();
+    let records = ArrayQueue::new(usize::try_from(steps).unwrap() + 16);
+    let stop = AtomicBool::new(false);
+    std::thread::scope(|s| {
+        let served = s.spawn(move || servo.serve_lockstep(&mut servo_end, Duration::from_secs(5)));
+        let mut l = FrameLoop {
+            bus: daemon_end,
+            joints: vec![JointLoop::new(joint, cfg.period_s)],
+            records: &records,
+            stats: Default::default(),
+            pending: None,
+        };
+        let stats = l.run(&stop, Duration::from_secs(5), Some(steps)).unwrap();
+        assert_eq!(stats.cycles, steps + 1, "{stats:?}");
+        assert_eq!(stats.silent_cycles, 0);
+        assert_eq!(served.join().unwrap().unwrap(), steps);
+    });
+    let recs: Vec<Record> = std::iter::from_fn(|| records.pop()).collect();
+    (recs, offline)
+}
+
+#[test]
+fn lockstep_over_the_bus_is_the_offline_run_bit_for_bit() {
+    for exp in [1, 3] {
+        for v in [Variant::CO, Variant::CP, Variant::CPB, Variant::CPABC] {
+            let (recs, offline) = run(exp, v);
+            assert_eq!(recs.len(), offline.len() + 1, "exp{exp} {v}");
+            for (r, s) in recs.iter().zip(&offline) {
+                let same = [
+                    (r.q_s, s.measured.q_s),
+                    (r.q_x, s.q_x),
+                    (r.tau, s.tau),
+                    (r.f, s.measured.f),
+                    (r.tau_star, s.tau_star),
+                ]
+                .iter()
+                .all(|(a, b)| a.to_bits() == b.to_bits());
+                assert!(same, "exp{exp} {v} cycle {}: {r:?} vs {s:?}", r.cycle);
+                assert_eq!(r.fault_code, 0, "exp{exp} {v}: {r:?}");
+            }
+            // On the way out: stopped, zero torque.
+            let last = recs.last().unwrap();
+            assert_eq!(last.tau, 0.0);
+            assert_eq!(last.state, tbac::wire::DaemonState::Stopped);
+        }
+    }
+}
