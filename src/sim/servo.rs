@@ -95,11 +95,12 @@ impl Servo {
             }
             loop {
                 match bus.recv(timeout)? {
-                    Some(Event::Frame(f)) => match self.apply(&f) {
-                        Some(Ok(_)) => break,
-                        // A refused command: the drive ignores it.
-                        Some(Err(_)) | None => {}
-                    },
+                    // A refused or foreign frame: the drive ignores it.
+                    Some(Event::Frame(f)) => {
+                        if let Some(Ok(_)) = self.apply(&f) {
+                            break;
+                        }
+                    }
                     Some(Event::Fault(_)) => {}
                     None => return Err(ServeError::Silent(timeout, applied)),
                 }
