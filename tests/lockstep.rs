@@ -19,17 +19,14 @@ use tbac::sim::simulate;
 
 const ROOT: &str = env!("CARGO_MANIFEST_DIR");
 
-/// config/vcan.toml with a torque-rate limit that lets the paper's
-/// controllers switch between the bounds of F in one period, as they do.
+/// config/vcan.toml as shipped, with another variant.
 fn config(variant: Variant) -> DaemonConfig {
     let text = std::fs::read_to_string(Path::new(ROOT).join("config/vcan.toml")).unwrap();
-    let text = text
-        .replacen("torque_rate_max = 3000.0", "torque_rate_max = 1e5", 1)
-        .replacen(
-            "variant = \"cPABC\"",
-            &format!("variant = \"{}\"", variant.name()),
-            1,
-        );
+    let text = text.replacen(
+        "variant = \"cPABC\"",
+        &format!("variant = \"{}\"", variant.name()),
+        1,
+    );
     RawDaemon::parse(&text)
         .unwrap()
         .validate(Path::new(ROOT))

@@ -158,3 +158,30 @@ fn bad_inputs_are_named() {
     assert!(stderr(&out).contains(".svg or .png"), "{}", stderr(&out));
     assert!(!csv.exists(), "a bad plot name fails before any work");
 }
+
+#[test]
+fn demo_runs_the_daemon_loop_against_the_simulated_servo() {
+    let dir = tempfile::tempdir().unwrap();
+    let (csv, png) = (dir.path().join("demo.csv"), dir.path().join("demo.png"));
+    let out = Command::new(env!("CARGO_BIN_EXE_tbac"))
+        .current_dir(ROOT)
+        .args([
+            "demo",
+            "--csv",
+            csv.to_str().unwrap(),
+            "--plot",
+            png.to_str().unwrap(),
+        ])
+        .output()
+        .unwrap();
+    assert!(out.status.success(), "{}", stderr(&out));
+    assert!(
+        stderr(&out).contains("10001 cycles (0 without their trigger), 0 records dropped"),
+        "{}",
+        stderr(&out)
+    );
+    let text = std::fs::read_to_string(&csv).unwrap();
+    assert!(text.starts_with("t,qs,qx,tau,f,fd,"));
+    assert_eq!(text.lines().count(), 10002);
+    assert!(std::fs::read(&png).unwrap().starts_with(b"\x89PNG"));
+}

@@ -4,6 +4,7 @@ use anyhow::Context;
 use clap::{Parser, Subcommand};
 use std::path::{Path, PathBuf};
 use std::process::ExitCode;
+use tbac::bus::SocketCan;
 use tbac::config::{load_controller, load_scenario};
 use tbac::sim::Scenario;
 use tbac::tools::plot::{self, Format};
@@ -51,6 +52,30 @@ enum Command {
         #[arg(long)]
         plot: Option<PathBuf>,
     },
+    /// Run the daemon's loop against the simulated servo and sensor on a
+    /// scenario, in lock-step, over the in-process bus (or SocketCAN with
+    /// --iface), and write its telemetry and a plot.
+    Demo {
+        /// The daemon's configuration.
+        #[arg(long, default_value = "config/vcan.toml")]
+        config: PathBuf,
+        /// The scenario the servo and sensor simulate.
+        #[arg(long, default_value = "config/scenarios/exp1.toml")]
+        scenario: PathBuf,
+        /// Override the controller variant.
+        #[arg(long)]
+        variant: Option<String>,
+        /// Telemetry CSV.
+        #[arg(long, default_value = "demo.csv")]
+        csv: PathBuf,
+        /// Plot (.svg or .png).
+        #[arg(long, default_value = "demo.png")]
+        plot: PathBuf,
+        /// Use this SocketCAN interface (e.g. vcan0) instead of the
+        /// in-process bus.
+        #[arg(long)]
+        iface: Option<String>,
+    },
     /// Run several variants on one scenario: a metrics table on stdout and,
     /// optionally, the runs side by side.
     Compare {
@@ -94,6 +119,21 @@ fn run(cli: Cli) -> anyhow::Result<()> {
                 .with_context(|| format!("cannot create {}", csv.display()))?;
             sim::write_csv(&runs[0].1, std::io::BufWriter::new(file))?;
         }
+        Command::Demo {
+            config,
+            scenario,
+            variant,
+            csv,
+            plot: plot_path,
+            iface,
+        } => demo(
+            &config,
+            &scenario,
+            variant.as_deref(),
+            &csv,
+            &plot_path,
+            iface.as_deref(),
+        )?,
         Command::Compare {
             config,
             scenario,
@@ -105,6 +145,57 @@ fn run(cli: Cli) -> anyhow::Result<()> {
             sim::write_table(&runs, &scenario, std::io::stdout().lock())?;
         }
     }
+    Ok(())
+}
+
+/// `tbac demo`: the daemon loop against the simulated servo.
+fn demo(
+    config: &Path,
+    scenario: &Path,
+    variant: Option<&str>,
+    csv: &Path,
+    plot_path: &Path,
+    iface: Option<&str>,
+) -> anyhow::Result<()> {
+    Format::of(plot_path)?;
+    let mut cfg = tbac::config::load_daemon(config)?;
+    if let Some(v) = variant {
+        let joint = &mut cfg.joints[0];
+        joint.gains = joint.gains.with_variant(v.parse()?);
+    }
+    let sc = load_scenario(scenario)?;
+    let file =
+        std::fs::File::create(csv).with_context(|| format!("cannot create {}", csv.display()))?;
+    let out = std::io::BufWriter::new(file);
+    let (stats, rows) = match iface {
+        None => {
+            let (a, b) = tbac::bus::loopback();
+            tbac::tools::demo::demo(&cfg, &sc, a, b, out)?
+        }
+        Some(name) => {
+            let l = &cfg.joints[0].layouts;
+            let inputs: Vec<_> = std::iter::once(l.encoder.msg.id)
+                .chain(l.force.ids())
+                .collect();
+            let daemon = SocketCan::open(name, cfg.fd, &inputs)
+                .with_context(|| format!("cannot open {name}"))?;
+            let servo = SocketCan::open(name, cfg.fd, &[l.torque.msg.id])
+                .with_context(|| format!("cannot open {name}"))?;
+            tbac::tools::demo::demo(&cfg, &sc, daemon, servo, out)?
+        }
+    };
+    let bounds = cfg.joints[0].gains.torque_bounds();
+    let label = cfg.joints[0].gains.variant().name().to_owned();
+    plot::plot(plot_path, &[(label, rows)], &sc, bounds)?;
+    eprintln!(
+        "tbac demo: {} cycles ({} without their trigger), {} records dropped, {} foreign frames; telemetry in {}, plot in {}",
+        stats.cycles,
+        stats.silent_cycles,
+        stats.dropped_records,
+        stats.foreign_frames,
+        csv.display(),
+        plot_path.display()
+    );
     Ok(())
 }
 
@@ -125,7 +216,11 @@ fn run_and_plot(
     let names = names.unwrap_or_else(|| vec![gains.variant().name().to_owned()]);
     let runs = sim::run_members(&sim::members(&gains, &names)?, &scenario)?;
     if let Some(path) = plot {
-        plot::plot(path, &runs, &scenario, gains.torque_bounds())?;
+        let series: Vec<plot::Series> = runs
+            .iter()
+            .map(|(label, run)| (label.clone(), run.iter().map(plot::Row::from).collect()))
+            .collect();
+        plot::plot(path, &series, &scenario, gains.torque_bounds())?;
     }
     Ok((runs, scenario))
 }

@@ -10,6 +10,7 @@
 //! No allocation, no clock, no I/O: the runner owns those.
 
 pub mod run;
+pub mod telemetry;
 
 use crate::config::daemon::Joint;
 use crate::control::{Gains, Input, State};

@@ -3,8 +3,8 @@
 //! with the bounds of 𝓕) and force (f with −f_d), the periods of the
 //! scenario's events shaded. SVG or PNG, chosen by the file's extension.
 
+use crate::daemon::Record;
 use crate::sim::{Sample, Scenario};
-use crate::tools::sim::Run;
 use plotters::coord::Shift;
 use plotters::prelude::*;
 use std::path::{Path, PathBuf};
@@ -24,6 +24,54 @@ pub enum PlotError {
         message: String,
     },
 }
+
+/// What a plot shows of one step: time [s], q_s and q_x [rad], τ, f and
+/// f_d [Nm]; from a simulated [`Sample`] or a daemon's [`Record`].
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct Row {
+    /// t [s].
+    pub t: f64,
+    /// q_s [rad].
+    pub q_s: f64,
+    /// q_x [rad].
+    pub q_x: f64,
+    /// τ [Nm].
+    pub tau: f64,
+    /// f [Nm].
+    pub f: f64,
+    /// f_d [Nm].
+    pub f_d: f64,
+}
+
+impl From<&Sample> for Row {
+    fn from(s: &Sample) -> Row {
+        Row {
+            t: s.t,
+            q_s: s.measured.q_s,
+            q_x: s.q_x,
+            tau: s.tau,
+            f: s.measured.f,
+            f_d: s.measured.f_d,
+        }
+    }
+}
+
+impl Row {
+    /// A daemon record at period `period_s` [s].
+    pub fn of_record(r: &Record, period_s: f64) -> Row {
+        Row {
+            t: r.cycle as f64 * period_s,
+            q_s: r.q_s,
+            q_x: r.q_x,
+            tau: r.tau,
+            f: r.f,
+            f_d: r.f_d,
+        }
+    }
+}
+
+/// A labelled line-up of rows: one column of the plot.
+pub type Series = (String, Vec<Row>);
 
 /// Points per line at most; longer runs are reduced to the min and max of
 /// each bucket, so spikes (contact bounces) survive.
@@ -62,7 +110,7 @@ impl Format {
 /// Draws `runs` side by side into `path`; `torque_bounds` is 𝓕 [Nm].
 pub fn plot(
     path: &Path,
-    runs: &[Run],
+    runs: &[Series],
     scenario: &Scenario,
     torque_bounds: (f64, f64),
 ) -> Result<(), PlotError> {
@@ -93,7 +141,7 @@ pub fn plot(
 
 fn draw<DB: DrawingBackend>(
     root: DrawingArea<DB, Shift>,
-    runs: &[Run],
+    runs: &[Series],
     scenario: &Scenario,
     bounds: (f64, f64),
 ) -> Result<(), String> {
@@ -105,8 +153,8 @@ fn draw<DB: DrawingBackend>(
         let panels = area.split_evenly((3, 1));
         let t_end = run.last().map_or(1.0, |s| s.t);
         let position: [Line<'_>; 2] = [
-            ("q_s", BLUE, &|s: &Sample| s.measured.q_s),
-            ("q_x", RED, &|s: &Sample| s.q_x),
+            ("q_s", BLUE, &|r: &Row| r.q_s),
+            ("q_x", RED, &|r: &Row| r.q_x),
         ];
         panel(
             &panels[0],
@@ -118,7 +166,7 @@ fn draw<DB: DrawingBackend>(
             None,
         )
         .map_err(e)?;
-        let torque: [Line<'_>; 1] = [("tau", BLACK, &|s: &Sample| s.tau)];
+        let torque: [Line<'_>; 1] = [("tau", BLACK, &|r: &Row| r.tau)];
         panel(
             &panels[1],
             "torque [Nm]",
@@ -130,8 +178,8 @@ fn draw<DB: DrawingBackend>(
         )
         .map_err(e)?;
         let force: [Line<'_>; 2] = [
-            ("f", BLUE, &|s: &Sample| s.measured.f),
-            ("-f_d", RED, &|s: &Sample| -s.measured.f_d),
+            ("f", BLUE, &|r: &Row| r.f),
+            ("-f_d", RED, &|r: &Row| -r.f_d),
         ];
         panel(&panels[2], "force [Nm]", t_end, run, scenario, &force, None).map_err(e)?;
     }
@@ -139,14 +187,14 @@ fn draw<DB: DrawingBackend>(
 }
 
 /// A line of a panel: its legend, colour and value.
-type Line<'a> = (&'a str, RGBColor, &'a dyn Fn(&Sample) -> f64);
+type Line<'a> = (&'a str, RGBColor, &'a dyn Fn(&Row) -> f64);
 
 /// One panel: the lines, the event shading and, for torque, the bounds.
 fn panel<DB: DrawingBackend>(
     area: &DrawingArea<DB, Shift>,
     y_label: &str,
     t_end: f64,
-    run: &[Sample],
+    run: &[Row],
     scenario: &Scenario,
     lines: &[Line<'_>],
     bounds: Option<(f64, f64)>,
@@ -218,14 +266,14 @@ fn panel<DB: DrawingBackend>(
 
 /// (t, value) for a line, reduced to the min and max of each bucket when
 /// the run is longer than [`MAX_POINTS`].
-fn decimate(run: &[Sample], value: &dyn Fn(&Sample) -> f64) -> Vec<(f64, f64)> {
+fn decimate(run: &[Row], value: &dyn Fn(&Row) -> f64) -> Vec<(f64, f64)> {
     let bucket = run.len().div_ceil(MAX_POINTS).max(1);
     if bucket == 1 {
         return run.iter().map(|s| (s.t, value(s))).collect();
     }
     run.chunks(bucket)
         .flat_map(|chunk| {
-            let at = |s: &Sample| (s.t, value(s));
+            let at = |s: &Row| (s.t, value(s));
             let lo = chunk
                 .iter()
                 .map(at)

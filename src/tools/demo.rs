@@ -1,0 +1,80 @@
+//! `tbac demo`: the daemon's loop, unchanged, against the simulated servo
+//! and sensor, on a scenario, over the in-process bus or a SocketCAN
+//! interface; the telemetry goes to CSV through the lock-free queue and a
+//! writer thread, as in the daemon.
+
+use crate::bus::Bus;
+use crate::config::DaemonConfig;
+use crate::daemon::run::{FrameLoop, RunError, RunStats};
+use crate::daemon::{JointLoop, telemetry};
+use crate::sim::servo::{ServeError, Servo};
+use crate::sim::{Scenario, WorldError};
+use crate::tools::plot::Row;
+use crossbeam::queue::ArrayQueue;
+use std::io::Write;
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::time::Duration;
+
+/// Why the demo failed.
+#[derive(Debug, thiserror::Error)]
+pub enum DemoError {
+    /// The scenario cannot be simulated.
+    #[error(transparent)]
+    World(#[from] WorldError),
+    /// The daemon's loop stopped.
+    #[error("daemon: {0}")]
+    Run(#[from] RunError),
+    /// The servo stopped.
+    #[error("servo: {0}")]
+    Serve(#[from] ServeError),
+    /// Writing the telemetry failed.
+    #[error("telemetry: {0}")]
+    Telemetry(#[from] csv::Error),
+}
+
+/// How long either side waits for the other before giving up.
+const PATIENCE: Duration = Duration::from_secs(5);
+
+/// Runs the first joint of `config` against the servo on `scenario`, in
+/// lock-step (the servo advances one period per torque command), writing
+/// telemetry CSV to `out`. Returns the loop's counters and the rows.
+pub fn demo(
+    config: &DaemonConfig,
+    scenario: &Scenario,
+    daemon_bus: impl Bus + Send,
+    mut servo_bus: impl Bus + Send,
+    out: impl Write + Send,
+) -> Result<(RunStats, Vec<Row>), DemoError> {
+    let joint = &config.joints[0];
+    let mut servo = Servo::new(scenario, config.period_s, joint.layouts)?;
+    let steps = servo.world().steps();
+    let queue = ArrayQueue::new(4096);
+    let (stop, done) = (AtomicBool::new(false), AtomicBool::new(false));
+    let period = config.period_s;
+    std::thread::scope(|s| {
+        let writer = s.spawn(|| {
+            let mut rows = Vec::new();
+            telemetry::drain(&queue, &done, out, period, |r| {
+                rows.push(Row::of_record(r, period))
+            })
+            .map(|_| rows)
+        });
+        let served = s.spawn(move || servo.serve_lockstep(&mut servo_bus, PATIENCE));
+        let mut l = FrameLoop {
+            bus: daemon_bus,
+            joints: vec![JointLoop::new(joint, period)],
+            records: &queue,
+            stats: RunStats::default(),
+            pending: None,
+        };
+        let run = l.run(&stop, PATIENCE, Some(steps));
+        done.store(true, Ordering::Release);
+        let rows = writer
+            .join()
+            .unwrap_or_else(|p| std::panic::resume_unwind(p))?;
+        served
+            .join()
+            .unwrap_or_else(|p| std::panic::resume_unwind(p))?;
+        Ok((run?, rows))
+    })
+}
