@@ -12,7 +12,7 @@ use std::time::Duration;
 use tbac::bus::loopback;
 use tbac::config::{DaemonConfig, RawDaemon, load_scenario};
 use tbac::control::Variant;
-use tbac::daemon::run::FrameLoop;
+use tbac::daemon::run::BusLoop;
 use tbac::daemon::{JointLoop, Record};
 use tbac::sim::servo::Servo;
 use tbac::sim::simulate;
@@ -47,7 +47,7 @@ fn run(exp: u32, variant: Variant) -> (Vec<Record>, Vec<tbac::sim::Sample>) {
     let stop = AtomicBool::new(false);
     std::thread::scope(|s| {
         let served = s.spawn(move || servo.serve_lockstep(&mut servo_end, Duration::from_secs(5)));
-        let mut l = FrameLoop {
+        let mut l = BusLoop {
             bus: daemon_end,
             joints: vec![JointLoop::new(joint, cfg.period_s)],
             records: &records,
@@ -87,5 +87,53 @@ fn lockstep_over_the_bus_is_the_offline_run_bit_for_bit() {
             assert_eq!(last.tau, 0.0);
             assert_eq!(last.state, tbac::wire::DaemonState::Stopped);
         }
+    }
+}
+
+/// Timer mode: the loop's own 1 ms clock paces the run; the servo answers
+/// each torque command with the next measurement at once, so every tick
+/// finds its samples waiting.
+#[test]
+fn timer_mode_runs_end_to_end() {
+    let cfg = config(Variant::CPABC);
+    let text = "duration_s = 0.5\n[plant]\ninertia = 3.2\ndamping = 2.0\n\
+                [[sensor_force]]\nstart_s = 0.1\nend_s = 0.4\nvalue = 0.3\n";
+    let scenario = tbac::sim::RawScenario::parse(text)
+        .unwrap()
+        .validate()
+        .unwrap();
+    let joint = &cfg.joints[0];
+    let offline = simulate(&joint.gains, &scenario).unwrap();
+    let (daemon_end, mut servo_end) = loopback();
+    let mut servo = Servo::new(&scenario, cfg.period_s, joint.layouts).unwrap();
+    let steps = servo.world().steps();
+    let records = ArrayQueue::new(usize::try_from(steps).unwrap() + 16);
+    let stop = AtomicBool::new(false);
+    let stats = std::thread::scope(|s| {
+        let served = s.spawn(move || servo.serve_lockstep(&mut servo_end, Duration::from_secs(5)));
+        let mut l = BusLoop {
+            bus: daemon_end,
+            joints: vec![JointLoop::new(joint, cfg.period_s)],
+            records: &records,
+            stats: Default::default(),
+            pending: None,
+        };
+        let period = Duration::from_secs_f64(cfg.period_s);
+        let stats = l
+            .run_timer(&stop, period, period * 6 / 10, None, Some(steps))
+            .unwrap();
+        served.join().unwrap().unwrap();
+        stats
+    });
+    assert_eq!(stats.cycles, steps + 1);
+    let recs: Vec<Record> = std::iter::from_fn(|| records.pop()).collect();
+    assert!(recs.iter().all(|r| r.tau.abs() <= 8.0));
+    if stats.missed_ticks == 0 && stats.silent_cycles == 0 {
+        // Nothing late: the same run as offline.
+        for (r, s) in recs.iter().zip(&offline) {
+            assert_eq!(r.tau.to_bits(), s.tau.to_bits(), "cycle {}", r.cycle);
+        }
+    } else {
+        eprintln!("timer mode on a busy machine: {stats:?}");
     }
 }

@@ -9,6 +9,7 @@
 //! command and status frames come out with a [`Record`] for telemetry.
 //! No allocation, no clock, no I/O: the runner owns those.
 
+pub mod rt;
 pub mod run;
 pub mod telemetry;
 

@@ -6,7 +6,10 @@
 use super::{Accepted, JointLoop, Record};
 use crate::bus::{Bus, BusError, ErrorKind, Event};
 use crate::safety::BusFault;
+use crate::wire::{Frame, FrameId};
 use crossbeam::queue::ArrayQueue;
+use nix::sys::time::TimeSpec;
+use nix::time::{ClockId, ClockNanosleepFlags, clock_gettime, clock_nanosleep};
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::time::{Duration, Instant};
 
@@ -26,7 +29,8 @@ pub enum RunError {
 pub struct RunStats {
     /// Cycles run.
     pub cycles: u64,
-    /// Cycles run without their trigger, after silence.
+    /// Cycles run without their trigger: after silence (frame mode) or
+    /// with the samples late (timer mode).
     pub silent_cycles: u64,
     /// Records the queue had no room for.
     pub dropped_records: u64,
@@ -34,12 +38,13 @@ pub struct RunStats {
     pub foreign_frames: u64,
     /// Sends that failed and were retried next cycle.
     pub send_retries: u64,
+    /// Timer ticks skipped by overrunning cycles.
+    pub missed_ticks: u64,
 }
 
-/// The loop in `frame` mode: a cycle runs when every joint's encoder sample
-/// has arrived, or after `silence` without one, so that a silent bus still
-/// ages the inputs and the monitor faults to zero torque.
-pub struct FrameLoop<'a, B> {
+/// The loop over a bus, in `frame` mode ([`BusLoop::run`]) or `timer`
+/// mode ([`BusLoop::run_timer`]).
+pub struct BusLoop<'a, B> {
     /// The bus.
     pub bus: B,
     /// The joints, one loop for all.
@@ -53,9 +58,12 @@ pub struct FrameLoop<'a, B> {
     pub pending: Option<BusFault>,
 }
 
-impl<B: Bus> FrameLoop<'_, B> {
-    /// Runs until `stop` is set or `max_cycles` cycles have run; on the way
-    /// out every joint is stopped and zero torque sent.
+impl<B: Bus> BusLoop<'_, B> {
+    /// `frame` mode: a cycle runs when every joint's encoder sample has
+    /// arrived, or after `silence` without one, so that a silent bus still
+    /// ages the inputs and the monitor faults to zero torque. Runs until
+    /// `stop` is set or `max_cycles` cycles have run; on the way out every
+    /// joint is stopped and zero torque sent.
     pub fn run(
         &mut self,
         stop: &AtomicBool,
@@ -72,26 +80,7 @@ impl<B: Bus> FrameLoop<'_, B> {
                 Err(e) if e.kind() == ErrorKind::Retry => None,
                 Err(e) => return Err(e.into()),
             };
-            match event {
-                Some(Event::Frame(f)) => {
-                    let mut mine = false;
-                    for (j, t) in self.joints.iter_mut().zip(triggered.iter_mut()) {
-                        match j.accept(&f) {
-                            Ok(Accepted::Encoder) => {
-                                *t = true;
-                                mine = true;
-                            }
-                            Ok(Accepted::NotMine) => {}
-                            Ok(_) | Err(_) => mine = true,
-                        }
-                    }
-                    if !mine {
-                        self.stats.foreign_frames += 1;
-                    }
-                }
-                Some(Event::Fault(b)) => bus_fault = Some(b),
-                None => {}
-            }
+            self.feed(event, &mut triggered, &mut bus_fault);
             let all = triggered.iter().all(|&t| t);
             let silent = last_cycle.elapsed() >= silence;
             if all || silent {
@@ -111,10 +100,117 @@ impl<B: Bus> FrameLoop<'_, B> {
         Ok(self.stats)
     }
 
+    /// The loop in `timer` mode: at every tick of CLOCK_MONOTONIC (absolute
+    /// sleeps, so no drift) send SYNC if configured, collect the samples
+    /// until `sample_deadline` after the tick, run the cycle. A tick woken
+    /// later than the sample deadline counts as a deadline miss, and so
+    /// does each tick an overrunning cycle skips.
+    pub fn run_timer(
+        &mut self,
+        stop: &AtomicBool,
+        period: Duration,
+        sample_deadline: Duration,
+        sync: Option<FrameId>,
+        max_cycles: Option<u64>,
+    ) -> Result<RunStats, RunError> {
+        let mut triggered = vec![false; self.joints.len()];
+        let mut bus_fault: Option<BusFault> = None;
+        let now = || {
+            clock_gettime(ClockId::CLOCK_MONOTONIC)
+                .map(Duration::from)
+                .unwrap_or_default()
+        };
+        let mut tick = now() + period;
+        let mut missed_ticks = 0u64;
+        while !stop.load(Ordering::Relaxed) && max_cycles.is_none_or(|m| self.stats.cycles < m) {
+            let _ = clock_nanosleep(
+                ClockId::CLOCK_MONOTONIC,
+                ClockNanosleepFlags::TIMER_ABSTIME,
+                &TimeSpec::from(tick),
+            );
+            let late = now().saturating_sub(tick) > sample_deadline;
+            if let Some(id) = sync
+                && let Some(f) = Frame::new(id, &[])
+                && let Err(e) = self.bus.send(&f)
+                && e.kind() == ErrorKind::Fatal
+            {
+                return Err(e.into());
+            }
+            loop {
+                let left = (tick + sample_deadline).saturating_sub(now());
+                if left.is_zero() || triggered.iter().all(|&t| t) {
+                    break;
+                }
+                let event = match self.bus.recv(left) {
+                    Ok(e) => e,
+                    Err(e) if e.kind() == ErrorKind::Retry => None,
+                    Err(e) => return Err(e.into()),
+                };
+                self.feed(event, &mut triggered, &mut bus_fault);
+            }
+            if !triggered.iter().all(|&t| t) {
+                self.stats.silent_cycles += 1;
+            }
+            let fault = bus_fault.take().or(self.pending.take());
+            self.cycle_with(fault, late || missed_ticks > 0)?;
+            triggered.iter_mut().for_each(|t| *t = false);
+            tick += period;
+            missed_ticks = 0;
+            while now() > tick + sample_deadline {
+                tick += period;
+                missed_ticks += 1;
+                self.stats.missed_ticks += 1;
+            }
+        }
+        for j in &mut self.joints {
+            j.stop();
+        }
+        self.cycle(None)?;
+        Ok(self.stats)
+    }
+
+    /// Hands one event to every joint; marks the joints whose encoder
+    /// sample (the trigger) arrived.
+    fn feed(
+        &mut self,
+        event: Option<Event>,
+        triggered: &mut [bool],
+        bus_fault: &mut Option<BusFault>,
+    ) {
+        match event {
+            Some(Event::Frame(f)) => {
+                let mut mine = false;
+                for (j, t) in self.joints.iter_mut().zip(triggered.iter_mut()) {
+                    match j.accept(&f) {
+                        Ok(Accepted::Encoder) => {
+                            *t = true;
+                            mine = true;
+                        }
+                        Ok(Accepted::NotMine) => {}
+                        Ok(_) | Err(_) => mine = true,
+                    }
+                }
+                if !mine {
+                    self.stats.foreign_frames += 1;
+                }
+            }
+            Some(Event::Fault(b)) => *bus_fault = Some(b),
+            None => {}
+        }
+    }
+
     fn cycle(&mut self, bus_fault: Option<BusFault>) -> Result<(), RunError> {
+        self.cycle_with(bus_fault, false)
+    }
+
+    fn cycle_with(
+        &mut self,
+        bus_fault: Option<BusFault>,
+        deadline_missed: bool,
+    ) -> Result<(), RunError> {
         let n = self.stats.cycles;
         for j in &mut self.joints {
-            let out = j.cycle(n, false, bus_fault)?;
+            let out = j.cycle(n, deadline_missed, bus_fault)?;
             for frame in [out.torque, out.status] {
                 match self.bus.send(&frame) {
                     Ok(()) => {}

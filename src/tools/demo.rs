@@ -5,7 +5,7 @@
 
 use crate::bus::Bus;
 use crate::config::DaemonConfig;
-use crate::daemon::run::{FrameLoop, RunError, RunStats};
+use crate::daemon::run::{BusLoop, RunError, RunStats};
 use crate::daemon::{JointLoop, telemetry};
 use crate::sim::servo::{ServeError, Servo};
 use crate::sim::{Scenario, WorldError};
@@ -60,7 +60,7 @@ pub fn demo(
             .map(|_| rows)
         });
         let served = s.spawn(move || servo.serve_lockstep(&mut servo_bus, PATIENCE));
-        let mut l = FrameLoop {
+        let mut l = BusLoop {
             bus: daemon_bus,
             joints: vec![JointLoop::new(joint, period)],
             records: &queue,
