@@ -7,12 +7,11 @@
 
 use crossbeam::queue::ArrayQueue;
 use std::path::Path;
-use std::sync::atomic::AtomicBool;
 use std::time::Duration;
 use tbac::bus::loopback;
 use tbac::config::{DaemonConfig, RawDaemon, load_scenario};
 use tbac::control::Variant;
-use tbac::daemon::run::BusLoop;
+use tbac::daemon::run::{BusLoop, Control};
 use tbac::daemon::{JointLoop, Record};
 use tbac::sim::servo::Servo;
 use tbac::sim::simulate;
@@ -44,7 +43,7 @@ fn run(exp: u32, variant: Variant) -> (Vec<Record>, Vec<tbac::sim::Sample>) {
     let mut servo = Servo::new(&scenario, cfg.period_s, joint.layouts).unwrap();
     let steps = servo.world().steps();
     let records = ArrayQueue::new(usize::try_from(steps).unwrap() + 16);
-    let stop = AtomicBool::new(false);
+    let control = Control::default();
     std::thread::scope(|s| {
         let served = s.spawn(move || servo.serve_lockstep(&mut servo_end, Duration::from_secs(5)));
         let mut l = BusLoop {
@@ -54,7 +53,9 @@ fn run(exp: u32, variant: Variant) -> (Vec<Record>, Vec<tbac::sim::Sample>) {
             stats: Default::default(),
             pending: None,
         };
-        let stats = l.run(&stop, Duration::from_secs(5), Some(steps)).unwrap();
+        let stats = l
+            .run(&control, Duration::from_secs(5), Some(steps))
+            .unwrap();
         assert_eq!(stats.cycles, steps + 1, "{stats:?}");
         assert_eq!(stats.silent_cycles, 0);
         assert_eq!(served.join().unwrap().unwrap(), steps);
@@ -108,7 +109,7 @@ fn timer_mode_runs_end_to_end() {
     let mut servo = Servo::new(&scenario, cfg.period_s, joint.layouts).unwrap();
     let steps = servo.world().steps();
     let records = ArrayQueue::new(usize::try_from(steps).unwrap() + 16);
-    let stop = AtomicBool::new(false);
+    let control = Control::default();
     let stats = std::thread::scope(|s| {
         let served = s.spawn(move || servo.serve_lockstep(&mut servo_end, Duration::from_secs(5)));
         let mut l = BusLoop {
@@ -120,7 +121,7 @@ fn timer_mode_runs_end_to_end() {
         };
         let period = Duration::from_secs_f64(cfg.period_s);
         let stats = l
-            .run_timer(&stop, period, period * 6 / 10, None, Some(steps))
+            .run_timer(&control, period, period * 6 / 10, None, Some(steps))
             .unwrap();
         served.join().unwrap().unwrap();
         stats

@@ -5,12 +5,12 @@
 
 use super::{Accepted, JointLoop, Record};
 use crate::bus::{Bus, BusError, ErrorKind, Event};
-use crate::safety::BusFault;
-use crate::wire::{Frame, FrameId};
+use crate::safety::{BusFault, Fault, ResetRefused};
+use crate::wire::{DaemonState, Frame, FrameId};
 use crossbeam::queue::ArrayQueue;
 use nix::sys::time::TimeSpec;
 use nix::time::{ClockId, ClockNanosleepFlags, clock_gettime, clock_nanosleep};
-use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::atomic::{AtomicBool, AtomicU8, AtomicU64, Ordering};
 use std::time::{Duration, Instant};
 
 /// Why the loop ended.
@@ -22,6 +22,58 @@ pub enum RunError {
     /// A frame could not be encoded (a layout cannot hold zero torque).
     #[error("encoding: {0}")]
     Wire(#[from] crate::wire::WireError),
+}
+
+/// What the loop tells the non-RT side, through a lock-free queue.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub enum LoopEvent {
+    /// Joint `joint` latched `fault`.
+    Fault {
+        /// Index of the joint.
+        joint: usize,
+        /// Why.
+        fault: Fault,
+    },
+    /// A reset request cleared joint `joint`'s fault.
+    ResetDone {
+        /// Index of the joint.
+        joint: usize,
+    },
+    /// A reset request was refused for joint `joint`.
+    ResetRefused {
+        /// Index of the joint.
+        joint: usize,
+        /// Why.
+        why: ResetRefused,
+    },
+}
+
+/// Shared between the loop and the rest of the process: requests in,
+/// state and events out. Lock-free, fixed size.
+#[derive(Debug)]
+pub struct Control {
+    /// Set to end the loop (SIGTERM, SIGINT).
+    pub stop: AtomicBool,
+    /// Set to request a fault reset (SIGUSR1); the loop clears it.
+    pub reset: AtomicBool,
+    /// Cycles run so far.
+    pub cycles: AtomicU64,
+    /// The least healthy joint's state ([`DaemonState`] as u8).
+    pub state: AtomicU8,
+    /// Events for the log.
+    pub events: ArrayQueue<LoopEvent>,
+}
+
+impl Default for Control {
+    fn default() -> Control {
+        Control {
+            stop: AtomicBool::new(false),
+            reset: AtomicBool::new(false),
+            cycles: AtomicU64::new(0),
+            state: AtomicU8::new(DaemonState::Starting as u8),
+            events: ArrayQueue::new(256),
+        }
+    }
 }
 
 /// Counters of a run.
@@ -66,10 +118,11 @@ impl<B: Bus> BusLoop<'_, B> {
     /// joint is stopped and zero torque sent.
     pub fn run(
         &mut self,
-        stop: &AtomicBool,
+        control: &Control,
         silence: Duration,
         max_cycles: Option<u64>,
     ) -> Result<RunStats, RunError> {
+        let stop = &control.stop;
         let mut triggered = vec![false; self.joints.len()];
         let mut bus_fault: Option<BusFault> = None;
         let mut last_cycle = Instant::now();
@@ -88,7 +141,7 @@ impl<B: Bus> BusLoop<'_, B> {
                     self.stats.silent_cycles += 1;
                 }
                 let fault = bus_fault.take().or(self.pending.take());
-                self.cycle(fault)?;
+                self.cycle(fault, control)?;
                 triggered.iter_mut().for_each(|t| *t = false);
                 last_cycle = Instant::now();
             }
@@ -96,7 +149,7 @@ impl<B: Bus> BusLoop<'_, B> {
         for j in &mut self.joints {
             j.stop();
         }
-        self.cycle(None)?;
+        self.cycle(None, control)?;
         Ok(self.stats)
     }
 
@@ -107,7 +160,7 @@ impl<B: Bus> BusLoop<'_, B> {
     /// does each tick an overrunning cycle skips.
     pub fn run_timer(
         &mut self,
-        stop: &AtomicBool,
+        control: &Control,
         period: Duration,
         sample_deadline: Duration,
         sync: Option<FrameId>,
@@ -120,6 +173,7 @@ impl<B: Bus> BusLoop<'_, B> {
                 .map(Duration::from)
                 .unwrap_or_default()
         };
+        let stop = &control.stop;
         let mut tick = now() + period;
         let mut missed_ticks = 0u64;
         while !stop.load(Ordering::Relaxed) && max_cycles.is_none_or(|m| self.stats.cycles < m) {
@@ -152,7 +206,7 @@ impl<B: Bus> BusLoop<'_, B> {
                 self.stats.silent_cycles += 1;
             }
             let fault = bus_fault.take().or(self.pending.take());
-            self.cycle_with(fault, late || missed_ticks > 0)?;
+            self.cycle_with(fault, late || missed_ticks > 0, control)?;
             triggered.iter_mut().for_each(|t| *t = false);
             tick += period;
             missed_ticks = 0;
@@ -165,7 +219,7 @@ impl<B: Bus> BusLoop<'_, B> {
         for j in &mut self.joints {
             j.stop();
         }
-        self.cycle(None)?;
+        self.cycle(None, control)?;
         Ok(self.stats)
     }
 
@@ -199,18 +253,43 @@ impl<B: Bus> BusLoop<'_, B> {
         }
     }
 
-    fn cycle(&mut self, bus_fault: Option<BusFault>) -> Result<(), RunError> {
-        self.cycle_with(bus_fault, false)
+    fn cycle(&mut self, bus_fault: Option<BusFault>, control: &Control) -> Result<(), RunError> {
+        self.cycle_with(bus_fault, false, control)
     }
 
     fn cycle_with(
         &mut self,
         bus_fault: Option<BusFault>,
         deadline_missed: bool,
+        control: &Control,
     ) -> Result<(), RunError> {
         let n = self.stats.cycles;
-        for j in &mut self.joints {
+        if control.reset.swap(false, Ordering::AcqRel) {
+            for (i, j) in self.joints.iter_mut().enumerate() {
+                let event = match j.reset() {
+                    Ok(()) => LoopEvent::ResetDone { joint: i },
+                    Err(why) => LoopEvent::ResetRefused { joint: i, why },
+                };
+                let _ = control.events.push(event);
+            }
+        }
+        let mut worst = DaemonState::Running;
+        for (i, j) in self.joints.iter_mut().enumerate() {
+            let before = j.monitor().state();
             let out = j.cycle(n, deadline_missed, bus_fault)?;
+            let after = j.monitor().state();
+            if after == DaemonState::Fault
+                && before != DaemonState::Fault
+                && let Some(fault) = j.monitor().fault()
+            {
+                let _ = control.events.push(LoopEvent::Fault { joint: i, fault });
+            }
+            worst = match (worst, after) {
+                (DaemonState::Stopped, _) | (_, DaemonState::Stopped) => DaemonState::Stopped,
+                (DaemonState::Fault, _) | (_, DaemonState::Fault) => DaemonState::Fault,
+                (DaemonState::Starting, _) | (_, DaemonState::Starting) => DaemonState::Starting,
+                _ => DaemonState::Running,
+            };
             for frame in [out.torque, out.status] {
                 match self.bus.send(&frame) {
                     Ok(()) => {}
@@ -226,6 +305,8 @@ impl<B: Bus> BusLoop<'_, B> {
             }
         }
         self.stats.cycles += 1;
+        control.cycles.store(self.stats.cycles, Ordering::Release);
+        control.state.store(worst as u8, Ordering::Release);
         Ok(())
     }
 }

@@ -5,7 +5,7 @@
 
 use crate::bus::Bus;
 use crate::config::DaemonConfig;
-use crate::daemon::run::{BusLoop, RunError, RunStats};
+use crate::daemon::run::{BusLoop, Control, RunError, RunStats};
 use crate::daemon::{JointLoop, telemetry};
 use crate::sim::servo::{ServeError, Servo};
 use crate::sim::{Scenario, WorldError};
@@ -49,7 +49,7 @@ pub fn demo(
     let mut servo = Servo::new(scenario, config.period_s, joint.layouts)?;
     let steps = servo.world().steps();
     let queue = ArrayQueue::new(4096);
-    let (stop, done) = (AtomicBool::new(false), AtomicBool::new(false));
+    let (control, done) = (Control::default(), AtomicBool::new(false));
     let period = config.period_s;
     std::thread::scope(|s| {
         let writer = s.spawn(|| {
@@ -67,7 +67,7 @@ pub fn demo(
             stats: RunStats::default(),
             pending: None,
         };
-        let run = l.run(&stop, PATIENCE, Some(steps));
+        let run = l.run(&control, PATIENCE, Some(steps));
         done.store(true, Ordering::Release);
         let rows = writer
             .join()
