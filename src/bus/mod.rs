@@ -91,3 +91,13 @@ pub trait Bus {
     /// Waits at most `timeout` for one event; `None` when none came.
     fn recv(&mut self, timeout: Duration) -> Result<Option<Event>, BusError>;
 }
+
+impl<B: Bus + ?Sized> Bus for Box<B> {
+    fn send(&mut self, frame: &Frame) -> Result<(), BusError> {
+        (**self).send(frame)
+    }
+
+    fn recv(&mut self, timeout: Duration) -> Result<Option<Event>, BusError> {
+        (**self).recv(timeout)
+    }
+}

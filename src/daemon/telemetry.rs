@@ -22,6 +22,23 @@ pub const HEADER: [&str; 10] = [
     "fault_code",
 ];
 
+/// A record as a CSV row of [`HEADER`]; `period_s` [s] turns the cycle
+/// into time.
+pub fn row(r: &Record, period_s: f64) -> (f64, f64, f64, f64, f64, f64, f64, u8, u8, u8) {
+    (
+        r.cycle as f64 * period_s,
+        r.q_s,
+        r.q_x,
+        r.tau,
+        r.f,
+        r.f_d,
+        r.tau_star,
+        u8::from(r.saturated),
+        r.state as u8,
+        r.fault_code,
+    )
+}
+
 /// Drains `queue` into `out` until `done` is set and the queue is empty;
 /// `period_s` [s] turns cycles into time. Returns the records written.
 pub fn drain(
@@ -38,18 +55,7 @@ pub fn drain(
         let finished = done.load(Ordering::Acquire);
         let mut got = false;
         while let Some(r) = queue.pop() {
-            w.serialize((
-                r.cycle as f64 * period_s,
-                r.q_s,
-                r.q_x,
-                r.tau,
-                r.f,
-                r.f_d,
-                r.tau_star,
-                u8::from(r.saturated),
-                r.state as u8,
-                r.fault_code,
-            ))?;
+            w.serialize(row(&r, period_s))?;
             each(&r);
             n += 1;
             got = true;
