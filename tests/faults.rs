@@ -1,0 +1,291 @@
+//! Fault scripts against the daemon's loop on the in-process bus: the test
+//! plays the servo and the sensor frame by frame and reads what the loop
+//! sends. Whatever happens, no torque frame leaves the hard limits, and
+//! zero torque follows every fault within the staleness bound.
+
+// Helpers outside #[test] functions unwrap too: a failed unwrap is a failed test.
+#![allow(clippy::unwrap_used)]
+
+use std::path::Path;
+use std::sync::atomic::Ordering;
+use std::time::Duration;
+use tbac::bus::{Bus, Event, Loopback, loopback};
+use tbac::config::{DaemonConfig, load_daemon};
+use tbac::daemon::run::{BusLoop, Control, LoopEvent};
+use tbac::daemon::{JointLoop, Record};
+use tbac::wire::{DaemonState, EncoderSample, ForceSample, Frame, FrameId, Status, TorqueCommand};
+
+fn config() -> DaemonConfig {
+    load_daemon(&Path::new(env!("CARGO_MANIFEST_DIR")).join("config/vcan.toml")).unwrap()
+}
+
+/// The test's end of the bus, playing servo and sensor.
+struct Script {
+    bus: Loopback,
+    cfg: DaemonConfig,
+    counter: u64,
+    /// Every torque command and status the loop sent.
+    torques: Vec<TorqueCommand>,
+    statuses: Vec<Status>,
+}
+
+impl Script {
+    fn encoder(&self, q: f64, counter: u64) -> Frame {
+        let s = EncoderSample {
+            position_rad: q,
+            velocity_rad_s: Some(0.0),
+            status: 0,
+            counter: Some(counter),
+        };
+        self.cfg.joints[0].layouts.encoder.encode(&s).unwrap()
+    }
+
+    fn force(&self, f: f64, counter: u64) -> Frame {
+        let s = ForceSample {
+            force_nm: f,
+            status: 0,
+            counter: Some(counter),
+        };
+        self.cfg.joints[0].layouts.force.encode(&s).unwrap().0
+    }
+
+    /// Sends `frames` and waits for the cycle's torque and status.
+    fn cycle(&mut self, frames: &[Frame]) {
+        for f in frames {
+            self.bus.send(f).unwrap();
+        }
+        self.collect(1);
+    }
+
+    /// A healthy cycle: force then encoder, with the next counter.
+    fn good(&mut self, f: f64) {
+        self.counter += 1;
+        let frames = [self.force(f, self.counter), self.encoder(0.0, self.counter)];
+        self.cycle(&frames);
+    }
+
+    /// Reads until `n` more cycles' torque and status frames have come.
+    fn collect(&mut self, n: usize) {
+        let l = self.cfg.joints[0].layouts;
+        let (torques, statuses) = (self.torques.len() + n, self.statuses.len() + n);
+        while self.torques.len() < torques || self.statuses.len() < statuses {
+            match self.bus.recv(Duration::from_secs(2)).unwrap() {
+                Some(Event::Frame(f)) if f.id == l.torque.msg.id => {
+                    self.torques.push(l.torque.decode(&f).unwrap())
+                }
+                Some(Event::Frame(f)) if f.id == l.status.msg.id => {
+                    self.statuses.push(l.status.decode(&f).unwrap())
+                }
+                Some(_) => {}
+                None => panic!("the loop went silent"),
+            }
+        }
+    }
+
+    fn last_state(&self) -> DaemonState {
+        self.statuses.last().unwrap().state
+    }
+}
+
+/// Runs `script` against the loop; returns the script, the records and
+/// the loop's events.
+fn against_the_loop(
+    script: impl FnOnce(&mut Script, &Control) + Send,
+) -> (Script, Vec<Record>, Vec<LoopEvent>) {
+    let cfg = config();
+    let (daemon_end, test_end) = loopback();
+    let records = crossbeam::queue::ArrayQueue::new(100_000);
+    let control = Control::default();
+    let mut s = Script {
+        bus: test_end,
+        cfg: cfg.clone(),
+        counter: 0,
+        torques: Vec::new(),
+        statuses: Vec::new(),
+    };
+    std::thread::scope(|scope| {
+        let handle = scope.spawn(|| {
+            let mut l = BusLoop {
+                bus: daemon_end,
+                joints: vec![JointLoop::new(&cfg.joints[0], cfg.period_s)],
+                records: &records,
+                stats: Default::default(),
+                pending: None,
+            };
+            // Silence: one cycle per 4 periods without a trigger.
+            l.run(&control, Duration::from_millis(4), None).unwrap()
+        });
+        // A failed assertion must still stop the loop, or the scope hangs.
+        let outcome =
+            std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| script(&mut s, &control)));
+        control.stop.store(true, Ordering::Release);
+        // Wake the loop so it sees the stop.
+        s.bus.send(&s.encoder(0.0, 0)).unwrap();
+        handle.join().unwrap();
+        if let Err(p) = outcome {
+            std::panic::resume_unwind(p);
+        }
+    });
+    // What is left on the bus, the final zero torque among it.
+    while let Ok(Some(Event::Frame(f))) = s.bus.recv(Duration::from_millis(50)) {
+        let l = s.cfg.joints[0].layouts;
+        if f.id == l.torque.msg.id {
+            s.torques.push(l.torque.decode(&f).unwrap());
+        }
+    }
+    let safety = s.cfg.joints[0].safety.clone();
+    for t in &s.torques {
+        assert!(
+            t.torque_nm.is_finite()
+                && t.torque_nm >= safety.torque_min
+                && t.torque_nm <= safety.torque_max
+        );
+    }
+    assert_eq!(
+        s.torques.last().unwrap().torque_nm,
+        0.0,
+        "zero torque on the way out"
+    );
+    let recs = std::iter::from_fn(|| records.pop()).collect();
+    let events = std::iter::from_fn(|| control.events.pop()).collect();
+    (s, recs, events)
+}
+
+fn running_with_torque(s: &mut Script) {
+    for _ in 0..200 {
+        s.good(1.0);
+    }
+    assert_eq!(s.last_state(), DaemonState::Running);
+    assert!(
+        s.torques.last().unwrap().torque_nm != 0.0,
+        "a force moves the joint"
+    );
+}
+
+#[test]
+fn a_silent_encoder_faults_to_zero_torque_within_the_staleness_bound() {
+    let (s, _, events) = against_the_loop(|s, _| {
+        running_with_torque(s);
+        let before = s.torques.len();
+        let stale = s.cfg.joints[0].safety.encoder_stale_cycles as usize;
+        // Force frames only: every cycle now runs on silence.
+        for _ in 0..stale + 3 {
+            s.counter += 1;
+            let f = s.force(1.0, s.counter);
+            s.bus.send(&f).unwrap();
+            s.collect(1);
+        }
+        let after: Vec<f64> = s.torques[before..].iter().map(|t| t.torque_nm).collect();
+        let first_zero = after.iter().position(|&t| t == 0.0).unwrap();
+        assert!(
+            first_zero <= stale + 1,
+            "zero torque {first_zero} cycles after the encoder stopped: {after:?}"
+        );
+        assert!(after[first_zero..].iter().all(|&t| t == 0.0));
+        assert_eq!(s.last_state(), DaemonState::Fault);
+        assert_eq!(s.statuses.last().unwrap().fault_code, 4);
+    });
+    assert!(
+        events.iter().any(|e| matches!(e, LoopEvent::Fault { .. })),
+        "{events:?}"
+    );
+    assert!(s.torques.iter().all(|t| t.torque_nm.abs() <= 8.0));
+}
+
+#[test]
+fn bad_frames_are_counted_never_acted_on() {
+    let (_, recs, _) = against_the_loop(|s, _| {
+        running_with_torque(s);
+        let l = s.cfg.joints[0].layouts;
+        for i in 0..20u64 {
+            s.counter += 1;
+            let c = s.counter;
+            // NaN force, a short frame, a replayed encoder, then good ones.
+            // The encoder refuses NaN; write one into a good frame's bytes.
+            let mut bytes = s.force(1.0, c).payload().to_vec();
+            bytes[..8].copy_from_slice(&f64::NAN.to_le_bytes());
+            let nan = Frame::new(l.force.a.msg.id, &bytes).unwrap();
+            let short = Frame::new(l.encoder.msg.id, &[0; 8]).unwrap();
+            let replay = s.encoder(0.5, c - 1);
+            let good = [s.force(1.0, c), s.encoder(0.0, c)];
+            s.bus.send(&nan).unwrap();
+            s.bus.send(&short).unwrap();
+            if i > 0 {
+                s.bus.send(&replay).unwrap();
+            }
+            s.cycle(&good);
+        }
+        assert_eq!(
+            s.last_state(),
+            DaemonState::Running,
+            "{:?}",
+            s.statuses.last()
+        );
+    });
+    // The replayed encoder (0.5 rad) never reached the controller.
+    assert!(
+        recs.iter().all(|r| r.q_s == 0.0),
+        "a refused frame was used"
+    );
+}
+
+#[test]
+fn a_flood_of_unrelated_ids_does_not_stop_the_loop() {
+    against_the_loop(|s, _| {
+        running_with_torque(s);
+        for _ in 0..50 {
+            for id in 0x300..0x340 {
+                s.bus
+                    .send(&Frame::new(FrameId::standard(id), &[0xFF; 8]).unwrap())
+                    .unwrap();
+            }
+            s.good(1.0);
+        }
+        assert_eq!(s.last_state(), DaemonState::Running);
+    });
+}
+
+#[test]
+fn reset_is_refused_while_inputs_are_bad_and_restarts_bumplessly_when_good() {
+    let (_, _, events) = against_the_loop(|s, control| {
+        running_with_torque(s);
+        // Out of the joint's limits: fault.
+        s.counter += 1;
+        let frames = [s.force(1.0, s.counter), s.encoder(3.0, s.counter)];
+        s.cycle(&frames);
+        assert_eq!(s.last_state(), DaemonState::Fault);
+        // Still out of limits: the reset is refused and the fault stays.
+        control.reset.store(true, Ordering::Release);
+        s.counter += 1;
+        let frames = [s.force(1.0, s.counter), s.encoder(3.0, s.counter)];
+        s.cycle(&frames);
+        s.counter += 1;
+        let frames = [s.force(1.0, s.counter), s.encoder(3.0, s.counter)];
+        s.cycle(&frames);
+        assert_eq!(s.last_state(), DaemonState::Fault);
+        assert_eq!(s.torques.last().unwrap().torque_nm, 0.0);
+        // Inputs good again, still latched until asked.
+        for _ in 0..5 {
+            s.good(0.0);
+        }
+        assert_eq!(s.last_state(), DaemonState::Fault);
+        control.reset.store(true, Ordering::Release);
+        s.good(0.0);
+        s.good(0.0);
+        assert_eq!(s.last_state(), DaemonState::Running);
+        // Bumpless: at rest with no force, zero torque.
+        assert_eq!(s.torques.last().unwrap().torque_nm, 0.0);
+    });
+    assert!(
+        events
+            .iter()
+            .any(|e| matches!(e, LoopEvent::ResetRefused { .. })),
+        "{events:?}"
+    );
+    assert!(
+        events
+            .iter()
+            .any(|e| matches!(e, LoopEvent::ResetDone { .. })),
+        "{events:?}"
+    );
+}
