@@ -3,8 +3,8 @@
 //! sends. Whatever happens, no torque frame leaves the hard limits, and
 //! zero torque follows every fault within the staleness bound.
 
-// Helpers outside #[test] functions unwrap too: a failed unwrap is a failed test.
-#![allow(clippy::unwrap_used)]
+// Helpers outside #[test] functions unwrap and panic too: that fails the test.
+#![allow(clippy::unwrap_used, clippy::panic)]
 
 use std::path::Path;
 use std::sync::atomic::Ordering;
