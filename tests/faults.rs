@@ -111,6 +111,7 @@ fn against_the_loop(
                 records: &records,
                 stats: Default::default(),
                 pending: None,
+                timing: Default::default(),
             };
             // Silence: one cycle per 4 periods without a trigger.
             l.run(&control, Duration::from_millis(4), None).unwrap()

@@ -52,6 +52,7 @@ fn run(exp: u32, variant: Variant) -> (Vec<Record>, Vec<tbac::sim::Sample>) {
             records: &records,
             stats: Default::default(),
             pending: None,
+            timing: Default::default(),
         };
         let stats = l
             .run(&control, Duration::from_secs(5), Some(steps))
@@ -118,6 +119,7 @@ fn timer_mode_runs_end_to_end() {
             records: &records,
             stats: Default::default(),
             pending: None,
+            timing: Default::default(),
         };
         let period = Duration::from_secs_f64(cfg.period_s);
         let stats = l

@@ -167,7 +167,7 @@ fn demo(
     let file =
         std::fs::File::create(csv).with_context(|| format!("cannot create {}", csv.display()))?;
     let out = std::io::BufWriter::new(file);
-    let (stats, rows) = match iface {
+    let (stats, latency, rows) = match iface {
         None => {
             let (a, b) = tbac::bus::loopback();
             tbac::tools::demo::demo(&cfg, &sc, a, b, out)?
@@ -196,6 +196,7 @@ fn demo(
         csv.display(),
         plot_path.display()
     );
+    eprintln!("tbac demo: trigger-to-torque latency {latency}");
     Ok(())
 }
 

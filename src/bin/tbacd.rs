@@ -17,7 +17,7 @@ use std::time::Duration;
 use tbac::bus::{Bus, BusError, Event, SocketCan};
 use tbac::config::daemon::Trigger;
 use tbac::config::{ConfigError, DaemonConfig, load_daemon};
-use tbac::daemon::run::{BusLoop, Control, LoopEvent, RunStats};
+use tbac::daemon::run::{BusLoop, Control, LoopEvent, RunStats, Timing};
 use tbac::daemon::{JointLoop, Record, rt, telemetry};
 use tbac::wire::{DaemonState, Frame, FrameId, TorqueCommand};
 
@@ -165,7 +165,7 @@ fn run(path: &Path, dry_run: bool) -> anyhow::Result<()> {
     let (loop_control, loop_records) = (Arc::clone(&control), Arc::clone(&records));
     let (rt_tx, rt_rx) = std::sync::mpsc::channel::<Vec<String>>();
     let rt_loop = std::thread::Builder::new().name("tbacd-rt".into()).spawn(
-        move || -> anyhow::Result<RunStats> {
+        move || -> anyhow::Result<(RunStats, String)> {
             let c = &loop_config;
             let report = rt::enter(c.priority, c.cpu, c.lock_memory);
             let failures = report.failures();
@@ -193,6 +193,7 @@ fn run(path: &Path, dry_run: bool) -> anyhow::Result<()> {
                 records: &loop_records,
                 stats: RunStats::default(),
                 pending: None,
+                timing: Default::default(),
             };
             let period = Duration::from_secs_f64(c.period_s);
             let stats = match c.trigger {
@@ -213,7 +214,12 @@ fn run(path: &Path, dry_run: bool) -> anyhow::Result<()> {
                     None,
                 )?,
             };
-            Ok(stats)
+            let timing = format!(
+                "latency {}; wake-up {}",
+                Timing::summary(&l.timing.latency_ns),
+                Timing::summary(&l.timing.wakeup_ns)
+            );
+            Ok((stats, timing))
         },
     )?;
 
@@ -290,7 +296,7 @@ fn run(path: &Path, dry_run: bool) -> anyhow::Result<()> {
         let status = format!("state {state}, {cycles} cycles");
         let _ = sd_notify::notify(&[sd_notify::NotifyState::Status(&status)]);
     }
-    let stats = rt_loop
+    let (stats, timing) = rt_loop
         .join()
         .map_err(|_| anyhow::anyhow!("the loop panicked"))??;
     // The loop sent zero torque on its way out; repeat it.
@@ -311,6 +317,7 @@ fn run(path: &Path, dry_run: bool) -> anyhow::Result<()> {
     }
     let _ = sd_notify::notify(&[sd_notify::NotifyState::Stopping]);
     tracing::info!("stopped: {stats:?}");
+    tracing::info!("{timing}");
     Ok(())
 }
 

@@ -8,6 +8,7 @@ use crate::bus::{Bus, BusError, ErrorKind, Event};
 use crate::safety::{BusFault, Fault, ResetRefused};
 use crate::wire::{DaemonState, Frame, FrameId};
 use crossbeam::queue::ArrayQueue;
+use hdrhistogram::Histogram;
 use nix::sys::time::TimeSpec;
 use nix::time::{ClockId, ClockNanosleepFlags, clock_gettime, clock_nanosleep};
 use std::sync::atomic::{AtomicBool, AtomicU8, AtomicU64, Ordering};
@@ -76,6 +77,48 @@ impl Default for Control {
     }
 }
 
+/// Latency statistics of a run [ns], recorded without allocation.
+#[derive(Clone, Debug)]
+pub struct Timing {
+    /// From the trigger frame's arrival (frame mode) or the tick (timer
+    /// mode) to the torque frame's send.
+    pub latency_ns: Histogram<u64>,
+    /// Timer mode: how late the loop woke after each tick.
+    pub wakeup_ns: Histogram<u64>,
+}
+
+impl Default for Timing {
+    fn default() -> Timing {
+        // 1 ns … 10 s at 3 significant digits: a fixed table, no growth.
+        let h = || {
+            Histogram::new_with_bounds(1, 10_000_000_000, 3)
+                .unwrap_or_else(|_| unreachable!("valid bounds"))
+        };
+        Timing {
+            latency_ns: h(),
+            wakeup_ns: h(),
+        }
+    }
+}
+
+impl Timing {
+    /// p50, p99, p99.9 and max of a histogram [µs], for the log.
+    pub fn summary(h: &Histogram<u64>) -> String {
+        if h.is_empty() {
+            return "no samples".to_owned();
+        }
+        let us = |q: f64| h.value_at_quantile(q) as f64 / 1e3;
+        format!(
+            "p50 {:.1} µs, p99 {:.1} µs, p99.9 {:.1} µs, max {:.1} µs ({} samples)",
+            us(0.5),
+            us(0.99),
+            us(0.999),
+            h.max() as f64 / 1e3,
+            h.len()
+        )
+    }
+}
+
 /// Counters of a run.
 #[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
 pub struct RunStats {
@@ -108,6 +151,8 @@ pub struct BusLoop<'a, B> {
     /// A send that failed for lack of buffers: the monitor hears of it in
     /// the next cycle.
     pub pending: Option<BusFault>,
+    /// Latencies.
+    pub timing: Timing,
 }
 
 impl<B: Bus> BusLoop<'_, B> {
@@ -126,6 +171,7 @@ impl<B: Bus> BusLoop<'_, B> {
         let mut triggered = vec![false; self.joints.len()];
         let mut bus_fault: Option<BusFault> = None;
         let mut last_cycle = Instant::now();
+        let mut trigger_at = last_cycle;
         while !stop.load(Ordering::Relaxed) && max_cycles.is_none_or(|m| self.stats.cycles < m) {
             let waited = last_cycle.elapsed();
             let event = match self.bus.recv(silence.saturating_sub(waited)) {
@@ -133,8 +179,12 @@ impl<B: Bus> BusLoop<'_, B> {
                 Err(e) if e.kind() == ErrorKind::Retry => None,
                 Err(e) => return Err(e.into()),
             };
+            let was = triggered.iter().all(|&t| t);
             self.feed(event, &mut triggered, &mut bus_fault);
             let all = triggered.iter().all(|&t| t);
+            if all && !was {
+                trigger_at = Instant::now();
+            }
             let silent = last_cycle.elapsed() >= silence;
             if all || silent {
                 if !all {
@@ -142,6 +192,10 @@ impl<B: Bus> BusLoop<'_, B> {
                 }
                 let fault = bus_fault.take().or(self.pending.take());
                 self.cycle(fault, control)?;
+                if all {
+                    let ns = u64::try_from(trigger_at.elapsed().as_nanos()).unwrap_or(u64::MAX);
+                    self.timing.latency_ns.saturating_record(ns);
+                }
                 triggered.iter_mut().for_each(|t| *t = false);
                 last_cycle = Instant::now();
             }
@@ -207,6 +261,8 @@ impl<B: Bus> BusLoop<'_, B> {
             }
             let fault = bus_fault.take().or(self.pending.take());
             self.cycle_with(fault, late || missed_ticks > 0, control)?;
+            let ns = u64::try_from(now().saturating_sub(tick).as_nanos()).unwrap_or(u64::MAX);
+            self.timing.latency_ns.saturating_record(ns);
             triggered.iter_mut().for_each(|t| *t = false);
             tick += period;
             missed_ticks = 0;

@@ -5,7 +5,7 @@
 
 use crate::bus::Bus;
 use crate::config::DaemonConfig;
-use crate::daemon::run::{BusLoop, Control, RunError, RunStats};
+use crate::daemon::run::{BusLoop, Control, RunError, RunStats, Timing};
 use crate::daemon::{JointLoop, telemetry};
 use crate::sim::servo::{ServeError, Servo};
 use crate::sim::{Scenario, WorldError};
@@ -37,14 +37,15 @@ const PATIENCE: Duration = Duration::from_secs(5);
 
 /// Runs the first joint of `config` against the servo on `scenario`, in
 /// lock-step (the servo advances one period per torque command), writing
-/// telemetry CSV to `out`. Returns the loop's counters and the rows.
+/// telemetry CSV to `out`. Returns the loop's counters, its latency
+/// summary and the rows.
 pub fn demo(
     config: &DaemonConfig,
     scenario: &Scenario,
     daemon_bus: impl Bus + Send,
     mut servo_bus: impl Bus + Send,
     out: impl Write + Send,
-) -> Result<(RunStats, Vec<Row>), DemoError> {
+) -> Result<(RunStats, String, Vec<Row>), DemoError> {
     let joint = &config.joints[0];
     let mut servo = Servo::new(scenario, config.period_s, joint.layouts)?;
     let steps = servo.world().steps();
@@ -66,8 +67,10 @@ pub fn demo(
             records: &queue,
             stats: RunStats::default(),
             pending: None,
+            timing: Default::default(),
         };
         let run = l.run(&control, PATIENCE, Some(steps));
+        let latency = Timing::summary(&l.timing.latency_ns);
         done.store(true, Ordering::Release);
         let rows = writer
             .join()
@@ -75,6 +78,6 @@ pub fn demo(
         served
             .join()
             .unwrap_or_else(|p| std::panic::resume_unwind(p))?;
-        Ok((run?, rows))
+        Ok((run?, latency, rows))
     })
 }
