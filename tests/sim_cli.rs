@@ -184,4 +184,25 @@ fn demo_runs_the_daemon_loop_against_the_simulated_servo() {
     assert!(text.starts_with("t,qs,qx,tau,f,fd,"));
     assert_eq!(text.lines().count(), 10002);
     assert!(std::fs::read(&png).unwrap().starts_with(b"\x89PNG"));
+
+    // tbac plot reads the daemon's telemetry like tbac sim's CSV.
+    let svg = dir.path().join("again.svg");
+    let out = Command::new(env!("CARGO_BIN_EXE_tbac"))
+        .current_dir(ROOT)
+        .args([
+            "plot",
+            csv.to_str().unwrap(),
+            "--scenario",
+            "config/scenarios/exp1.toml",
+        ])
+        .args([
+            "--config",
+            "config/paper.toml",
+            "--out",
+            svg.to_str().unwrap(),
+        ])
+        .output()
+        .unwrap();
+    assert!(out.status.success(), "{}", stderr(&out));
+    assert!(std::fs::read_to_string(&svg).unwrap().contains("<svg"));
 }

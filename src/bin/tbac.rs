@@ -76,6 +76,22 @@ enum Command {
         #[arg(long)]
         iface: Option<String>,
     },
+    /// Plot CSV files whose columns start t,qs,qx,tau,f,fd (tbac sim's,
+    /// the daemon's telemetry), side by side.
+    Plot {
+        /// The CSV files.
+        #[arg(required = true)]
+        files: Vec<PathBuf>,
+        /// The scenario, for the shaded event periods.
+        #[arg(long)]
+        scenario: PathBuf,
+        /// The controller config, for the bounds of F.
+        #[arg(long)]
+        config: PathBuf,
+        /// Where to draw (.svg or .png).
+        #[arg(long)]
+        out: PathBuf,
+    },
     /// Run several variants on one scenario: a metrics table on stdout and,
     /// optionally, the runs side by side.
     Compare {
@@ -134,6 +150,30 @@ fn run(cli: Cli) -> anyhow::Result<()> {
             &plot_path,
             iface.as_deref(),
         )?,
+        Command::Plot {
+            files,
+            scenario,
+            config,
+            out,
+        } => {
+            Format::of(&out)?;
+            let bounds = load_controller(&config, None)?.torque_bounds();
+            let sc = load_scenario(&scenario)?;
+            let series = files
+                .iter()
+                .map(|f| {
+                    let file = std::fs::File::open(f)
+                        .with_context(|| format!("cannot open {}", f.display()))?;
+                    let rows = plot::read_rows(file)
+                        .map_err(|e| anyhow::anyhow!("{}: {e}", f.display()))?;
+                    let label = f
+                        .file_stem()
+                        .map_or_else(String::new, |s| s.to_string_lossy().into_owned());
+                    Ok((label, rows))
+                })
+                .collect::<anyhow::Result<Vec<plot::Series>>>()?;
+            plot::plot(&out, &series, &sc, bounds)?;
+        }
         Command::Compare {
             config,
             scenario,

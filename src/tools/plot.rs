@@ -70,6 +70,41 @@ impl Row {
     }
 }
 
+/// Reads the rows of a CSV whose leading columns are `t,qs,qx,tau,f,fd`
+/// (`tbac sim`'s and the daemon's telemetry); other columns are ignored.
+pub fn read_rows(input: impl std::io::Read) -> Result<Vec<Row>, String> {
+    let mut r = csv::Reader::from_reader(input);
+    let header = r.headers().map_err(|e| e.to_string())?.clone();
+    let want = ["t", "qs", "qx", "tau", "f", "fd"];
+    if header.iter().take(6).ne(want) {
+        return Err(format!(
+            "line 1: expected the columns to start t,qs,qx,tau,f,fd, found {}",
+            header.iter().collect::<Vec<_>>().join(",")
+        ));
+    }
+    r.records()
+        .map(|rec| {
+            let rec = rec.map_err(|e| e.to_string())?;
+            let line = rec.position().map_or(0, csv::Position::line);
+            let mut v = [0.0; 6];
+            for (slot, text) in v.iter_mut().zip(rec.iter()) {
+                *slot = text
+                    .parse()
+                    .map_err(|_| format!("line {line}: {text:?} is not a number"))?;
+            }
+            let [t, q_s, q_x, tau, f, f_d] = v;
+            Ok(Row {
+                t,
+                q_s,
+                q_x,
+                tau,
+                f,
+                f_d,
+            })
+        })
+        .collect()
+}
+
 /// A labelled line-up of rows: one column of the plot.
 pub type Series = (String, Vec<Row>);
 
