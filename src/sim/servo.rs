@@ -81,11 +81,13 @@ impl Servo {
 
     /// Lock-step: sends each measurement and waits (at most `timeout`) for
     /// the torque command that advances the plant, for the scenario's
-    /// whole duration. Returns the commands applied.
+    /// whole duration; `each` sees every command and the world after it.
+    /// Returns the commands applied.
     pub fn serve_lockstep(
         &mut self,
         bus: &mut impl Bus,
         timeout: Duration,
+        mut each: impl FnMut(&TorqueCommand, &World),
     ) -> Result<u64, ServeError> {
         let steps = self.world.steps();
         let mut applied = 0;
@@ -97,7 +99,8 @@ impl Servo {
                 match bus.recv(timeout)? {
                     // A refused or foreign frame: the drive ignores it.
                     Some(Event::Frame(f)) => {
-                        if let Some(Ok(_)) = self.apply(&f) {
+                        if let Some(Ok(cmd)) = self.apply(&f) {
+                            each(&cmd, &self.world);
                             break;
                         }
                     }

@@ -60,7 +60,7 @@ pub fn demo(
             })
             .map(|_| rows)
         });
-        let served = s.spawn(move || servo.serve_lockstep(&mut servo_bus, PATIENCE));
+        let served = s.spawn(move || servo.serve_lockstep(&mut servo_bus, PATIENCE, |_, _| {}));
         let mut l = BusLoop {
             bus: daemon_bus,
             joints: vec![JointLoop::new(joint, period)],
