@@ -45,7 +45,8 @@ fn run(exp: u32, variant: Variant) -> (Vec<Record>, Vec<tbac::sim::Sample>) {
     let records = ArrayQueue::new(usize::try_from(steps).unwrap() + 16);
     let control = Control::default();
     std::thread::scope(|s| {
-        let served = s.spawn(move || servo.serve_lockstep(&mut servo_end, Duration::from_secs(5), |_, _| {}));
+        let served = s
+            .spawn(move || servo.serve_lockstep(&mut servo_end, Duration::from_secs(5), |_, _| {}));
         let mut l = BusLoop {
             bus: daemon_end,
             joints: vec![JointLoop::new(joint, cfg.period_s)],
@@ -112,7 +113,8 @@ fn timer_mode_runs_end_to_end() {
     let records = ArrayQueue::new(usize::try_from(steps).unwrap() + 16);
     let control = Control::default();
     let stats = std::thread::scope(|s| {
-        let served = s.spawn(move || servo.serve_lockstep(&mut servo_end, Duration::from_secs(5), |_, _| {}));
+        let served = s
+            .spawn(move || servo.serve_lockstep(&mut servo_end, Duration::from_secs(5), |_, _| {}));
         let mut l = BusLoop {
             bus: daemon_end,
             joints: vec![JointLoop::new(joint, cfg.period_s)],
@@ -125,6 +127,7 @@ fn timer_mode_runs_end_to_end() {
         let stats = l
             .run_timer(&control, period, period * 6 / 10, None, Some(steps))
             .unwrap();
+        assert_eq!(l.timing.wakeup_ns.len(), steps, "a wake-up per tick");
         served.join().unwrap().unwrap();
         stats
     });

@@ -48,22 +48,26 @@ fn run(cli: &Cli) -> anyhow::Result<u64> {
     if let Some(o) = &mut out {
         writeln!(o, "t,torque,q_link,v_link,q_motor,tau_applied,f_contact")?;
     }
-    let n = servo.serve_lockstep(&mut bus, Duration::from_secs_f64(cli.timeout_s), |cmd, world| {
-        if let Some(o) = &mut out {
-            let t = world.truth();
-            let _ = writeln!(
-                o,
-                "{},{},{},{},{},{},{}",
-                world.time_s(),
-                cmd.torque_nm,
-                t.q_link,
-                t.v_link,
-                t.q_motor,
-                t.tau_applied,
-                t.f_contact
-            );
-        }
-    })?;
+    let n = servo.serve_lockstep(
+        &mut bus,
+        Duration::from_secs_f64(cli.timeout_s),
+        |cmd, world| {
+            if let Some(o) = &mut out {
+                let t = world.truth();
+                let _ = writeln!(
+                    o,
+                    "{},{},{},{},{},{},{}",
+                    world.time_s(),
+                    cmd.torque_nm,
+                    t.q_link,
+                    t.v_link,
+                    t.q_motor,
+                    t.tau_applied,
+                    t.f_contact
+                );
+            }
+        },
+    )?;
     if let Some(o) = &mut out {
         o.flush()?;
     }

@@ -236,7 +236,10 @@ impl<B: Bus> BusLoop<'_, B> {
                 ClockNanosleepFlags::TIMER_ABSTIME,
                 &TimeSpec::from(tick),
             );
-            let late = now().saturating_sub(tick) > sample_deadline;
+            let woke = now().saturating_sub(tick);
+            let woke_ns = u64::try_from(woke.as_nanos()).unwrap_or(u64::MAX);
+            self.timing.wakeup_ns.saturating_record(woke_ns);
+            let late = woke > sample_deadline;
             if let Some(id) = sync
                 && let Some(f) = Frame::new(id, &[])
                 && let Err(e) = self.bus.send(&f)
