@@ -189,7 +189,7 @@ fn timer_mode_runs_end_to_end_and_reports_its_statistics() {
     );
     wait_for(&dir.path().join("telemetry.csv"));
     let scenario = Path::new(ROOT).join("config/scenarios/exp3.toml");
-    let sim = Command::new(env!("CARGO_BIN_EXE_tbac-sim"))
+    let mut sim = Command::new(env!("CARGO_BIN_EXE_tbac-sim"))
         .args([
             "--config",
             cfg.to_str().unwrap(),
@@ -208,6 +208,7 @@ fn timer_mode_runs_end_to_end_and_reports_its_statistics() {
         "{log}"
     );
     assert!(log.contains("inputs fresh: running"), "{log}");
-    let _ = kill(Pid::from_raw(sim.id() as i32), Signal::SIGKILL);
+    let _ = sim.kill();
+    let _ = sim.wait();
     assert!(!telemetry(dir.path()).is_empty());
 }
