@@ -70,7 +70,7 @@ fn main() {
             let (ff, ef) = &frames[(k % 256) as usize];
             let _ = j.accept(black_box(ff));
             let _ = j.accept(black_box(ef));
-            if let Ok(out) = j.cycle(k, false, None) {
+            if let Ok(out) = j.cycle(k, false, None, true) {
                 let _ = daemon.send(&out.torque);
                 let _ = daemon.send(&out.status);
                 let _ = records.force_push(out.record);

@@ -113,8 +113,9 @@ fn against_the_loop(
                 pending: None,
                 timing: Default::default(),
             };
-            // Silence: one cycle per 4 periods without a trigger.
-            l.run(&control, Duration::from_millis(4), None).unwrap()
+            // A watchdog tick after 50 ms without a trigger: long enough
+            // that the script, however slow, never causes one by accident.
+            l.run(&control, Duration::from_millis(50), None).unwrap()
         });
         // A failed assertion must still stop the loop, or the scope hangs.
         let outcome =
@@ -177,7 +178,10 @@ fn a_silent_encoder_faults_to_zero_torque_within_the_staleness_bound() {
             s.collect(1);
         }
         let after: Vec<f64> = s.torques[before..].iter().map(|t| t.torque_nm).collect();
-        let first_zero = after.iter().position(|&t| t == 0.0).unwrap();
+        let first_zero = after
+            .iter()
+            .position(|&t| t == 0.0)
+            .unwrap_or_else(|| panic!("{after:?}"));
         assert!(
             first_zero <= stale + 1,
             "zero torque {first_zero} cycles after the encoder stopped: {after:?}"

@@ -197,15 +197,8 @@ fn run(path: &Path, dry_run: bool) -> anyhow::Result<()> {
             };
             let period = Duration::from_secs_f64(c.period_s);
             let stats = match c.trigger {
-                Trigger::Frame { .. } => {
-                    let stale = c
-                        .joints
-                        .iter()
-                        .map(|j| j.safety.encoder_stale_cycles)
-                        .max()
-                        .unwrap_or(1);
-                    l.run(&loop_control, period * (stale + 1), None)?
-                }
+                // A missing trigger becomes a watchdog tick after one period.
+                Trigger::Frame { .. } => l.run(&loop_control, period, None)?,
                 Trigger::Timer { sample_deadline_s } => l.run_timer(
                     &loop_control,
                     period,

@@ -98,6 +98,8 @@ pub struct JointLoop {
     last_f: f64,
     controller: Option<State>,
     f_d: f64,
+    /// The torque last sent [Nm], held on watchdog ticks.
+    last_tau: f64,
     counter: u64,
     refused: Refused,
 }
@@ -118,6 +120,7 @@ impl JointLoop {
             last_f: 0.0,
             controller: None,
             f_d: 0.0,
+            last_tau: 0.0,
             counter: 0,
             refused: Refused::default(),
         }
@@ -196,12 +199,16 @@ impl JointLoop {
         self.monitor.stop();
     }
 
-    /// One control cycle with the inputs that arrived since the last.
+    /// One control cycle with the inputs that arrived since the last. With
+    /// `step` false it is a watchdog tick: the monitor ages and checks the
+    /// inputs (so a silent bus faults to zero torque in time) but the
+    /// controller does not advance, and the last torque is held.
     pub fn cycle(
         &mut self,
         cycle: u64,
         deadline_missed: bool,
         bus: Option<BusFault>,
+        step: bool,
     ) -> Result<Output, WireError> {
         let (enc, force) = (self.fresh_encoder.take(), self.fresh_force.take());
         self.monitor
@@ -213,7 +220,9 @@ impl JointLoop {
             self.last_f = f.force_nm;
         }
         let mut diag = None;
-        if self.monitor.may_step() {
+        if !step {
+            // A watchdog tick: the controller keeps its state.
+        } else if self.monitor.may_step() {
             let input = Input {
                 q_s: self.last_q,
                 f: self.last_f,
@@ -228,7 +237,13 @@ impl JointLoop {
             // Not running: the controller restarts at rest when it may.
             self.controller = None;
         }
-        let cmd = self.monitor.command(diag.map(|d| d.tau));
+        let proposed = if step {
+            diag.map(|d| d.tau)
+        } else {
+            Some(self.last_tau)
+        };
+        let cmd = self.monitor.command(proposed);
+        self.last_tau = cmd.torque_nm;
         self.counter = self.counter.wrapping_add(1);
         let torque = self.layouts.torque.encode(&TorqueCommand {
             torque_nm: cmd.torque_nm,
@@ -247,7 +262,7 @@ impl JointLoop {
             record: Record {
                 cycle,
                 q_s: self.last_q,
-                q_x: diag.map_or(self.last_q, |d| d.q_x),
+                q_x: diag.map_or(self.controller.map_or(self.last_q, |c| c.q_x()), |d| d.q_x),
                 tau: cmd.torque_nm,
                 f: self.last_f,
                 f_d: self.f_d,

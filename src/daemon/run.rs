@@ -124,8 +124,8 @@ impl Timing {
 pub struct RunStats {
     /// Cycles run.
     pub cycles: u64,
-    /// Cycles run without their trigger: after silence (frame mode) or
-    /// with the samples late (timer mode).
+    /// Watchdog ticks after silence (frame mode), or cycles run with the
+    /// samples late (timer mode).
     pub silent_cycles: u64,
     /// Records the queue had no room for.
     pub dropped_records: u64,
@@ -157,10 +157,12 @@ pub struct BusLoop<'a, B> {
 
 impl<B: Bus> BusLoop<'_, B> {
     /// `frame` mode: a cycle runs when every joint's encoder sample has
-    /// arrived, or after `silence` without one, so that a silent bus still
-    /// ages the inputs and the monitor faults to zero torque. Runs until
-    /// `stop` is set or `max_cycles` cycles have run; on the way out every
-    /// joint is stopped and zero torque sent.
+    /// arrived. After `silence` (a period) without one, a watchdog tick
+    /// runs instead: the monitor ages the inputs, so a silent bus faults
+    /// to zero torque within the staleness bound, while the controller
+    /// does not advance (a slow but live servo stays in lock-step). Runs
+    /// until `stop` is set or `max_cycles` cycles have run; on the way out
+    /// every joint is stopped and zero torque sent.
     pub fn run(
         &mut self,
         control: &Control,
@@ -191,7 +193,7 @@ impl<B: Bus> BusLoop<'_, B> {
                     self.stats.silent_cycles += 1;
                 }
                 let fault = bus_fault.take().or(self.pending.take());
-                self.cycle(fault, control)?;
+                self.cycle_with(fault, false, all, control)?;
                 if all {
                     let ns = u64::try_from(trigger_at.elapsed().as_nanos()).unwrap_or(u64::MAX);
                     self.timing.latency_ns.saturating_record(ns);
@@ -263,7 +265,7 @@ impl<B: Bus> BusLoop<'_, B> {
                 self.stats.silent_cycles += 1;
             }
             let fault = bus_fault.take().or(self.pending.take());
-            self.cycle_with(fault, late || missed_ticks > 0, control)?;
+            self.cycle_with(fault, late || missed_ticks > 0, true, control)?;
             let ns = u64::try_from(now().saturating_sub(tick).as_nanos()).unwrap_or(u64::MAX);
             self.timing.latency_ns.saturating_record(ns);
             triggered.iter_mut().for_each(|t| *t = false);
@@ -313,13 +315,16 @@ impl<B: Bus> BusLoop<'_, B> {
     }
 
     fn cycle(&mut self, bus_fault: Option<BusFault>, control: &Control) -> Result<(), RunError> {
-        self.cycle_with(bus_fault, false, control)
+        self.cycle_with(bus_fault, false, true, control)
     }
 
+    /// Runs one cycle for every joint (a watchdog tick when not `step`:
+    /// no record, not counted as a cycle).
     fn cycle_with(
         &mut self,
         bus_fault: Option<BusFault>,
         deadline_missed: bool,
+        step: bool,
         control: &Control,
     ) -> Result<(), RunError> {
         let n = self.stats.cycles;
@@ -335,7 +340,7 @@ impl<B: Bus> BusLoop<'_, B> {
         let mut worst = DaemonState::Running;
         for (i, j) in self.joints.iter_mut().enumerate() {
             let before = j.monitor().state();
-            let out = j.cycle(n, deadline_missed, bus_fault)?;
+            let out = j.cycle(n, deadline_missed, bus_fault, step)?;
             let after = j.monitor().state();
             if after == DaemonState::Fault
                 && before != DaemonState::Fault
@@ -359,9 +364,13 @@ impl<B: Bus> BusLoop<'_, B> {
                     Err(e) => return Err(e.into()),
                 }
             }
-            if self.records.push(out.record).is_err() {
+            if step && self.records.push(out.record).is_err() {
                 self.stats.dropped_records += 1;
             }
+        }
+        if !step {
+            control.state.store(worst as u8, Ordering::Release);
+            return Ok(());
         }
         self.stats.cycles += 1;
         control.cycles.store(self.stats.cycles, Ordering::Release);
