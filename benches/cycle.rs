@@ -6,10 +6,12 @@
 // Printing the summary is what this program is for.
 #![allow(clippy::print_stdout)]
 
+mod common;
+
 use criterion::Criterion;
 use crossbeam::queue::ArrayQueue;
 use std::hint::black_box;
-use std::path::{Path, PathBuf};
+use std::path::Path;
 use std::time::Duration;
 use tbac::bus::{Bus, loopback};
 use tbac::config::load_daemon;
@@ -19,19 +21,6 @@ use tbac::wire::{EncoderSample, ForceSample, Frame};
 
 const ROOT: &str = env!("CARGO_MANIFEST_DIR");
 const GROUP: &str = "cycle";
-
-fn mean_ns(name: &str) -> Option<f64> {
-    let target = std::env::var_os("CARGO_TARGET_DIR")
-        .map(PathBuf::from)
-        .unwrap_or_else(|| Path::new(ROOT).join("target"));
-    let path = target
-        .join("criterion")
-        .join(GROUP)
-        .join(name)
-        .join("new/estimates.json");
-    let json: serde_json::Value = serde_json::from_slice(&std::fs::read(path).ok()?).ok()?;
-    json["mean"]["point_estimate"].as_f64()
-}
 
 fn main() {
     let Ok(cfg) = load_daemon(&Path::new(ROOT).join("config/vcan.toml")) else {
@@ -100,7 +89,10 @@ fn main() {
     });
     group.finish();
     c.final_summary();
-    if let (Some(cycle), Some(step)) = (mean_ns("daemon_cycle"), mean_ns("bare_step")) {
+    if let (Some(cycle), Some(step)) = (
+        common::mean_ns(GROUP, "daemon_cycle"),
+        common::mean_ns(GROUP, "bare_step"),
+    ) {
         println!(
             "\nthis run: daemon cycle {cycle:.0} ns, bare step {step:.1} ns, ratio {:.0}x;",
             cycle / step

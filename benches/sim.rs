@@ -6,28 +6,17 @@
 // Printing the summary is what this program is for.
 #![allow(clippy::print_stdout)]
 
+mod common;
+
 use criterion::Criterion;
 use std::hint::black_box;
-use std::path::{Path, PathBuf};
+use std::path::Path;
 use tbac::config::{load_controller, load_scenario};
 use tbac::control::Variant;
 use tbac::sim::simulate;
 
 const ROOT: &str = env!("CARGO_MANIFEST_DIR");
 const GROUP: &str = "sim_exp1";
-
-fn mean_ns(variant: Variant) -> Option<f64> {
-    let target = std::env::var_os("CARGO_TARGET_DIR")
-        .map(PathBuf::from)
-        .unwrap_or_else(|| Path::new(ROOT).join("target"));
-    let path = target
-        .join("criterion")
-        .join(GROUP)
-        .join(variant.name())
-        .join("new/estimates.json");
-    let json: serde_json::Value = serde_json::from_slice(&std::fs::read(path).ok()?).ok()?;
-    json["mean"]["point_estimate"].as_f64()
-}
 
 fn main() {
     let (Ok(base), Ok(scenario)) = (
@@ -49,7 +38,7 @@ fn main() {
     c.final_summary();
     println!("\nExperiment I, {simulated_s} s simulated, this run:");
     for v in [Variant::CO, Variant::CPABC] {
-        if let Some(ns) = mean_ns(v) {
+        if let Some(ns) = common::mean_ns(GROUP, v.name()) {
             println!(
                 "{:<6} {:>8.2} ms per run, {:>6.0}x faster than real time",
                 v.name(),

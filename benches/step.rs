@@ -20,9 +20,11 @@
 // Printing the summary is what this program is for.
 #![allow(clippy::print_stdout)]
 
+mod common;
+
 use criterion::{BenchmarkId, Criterion, Throughput};
 use std::hint::black_box;
-use std::path::PathBuf;
+
 use tbac::config::parse_controller;
 use tbac::control::{Gains, Input, State, Variant};
 
@@ -107,20 +109,6 @@ fn bench(c: &mut Criterion, runs: &[(Gains, Vec<Input>, f64)]) {
     }
 }
 
-/// Mean time of one iteration [ns] from criterion's saved estimates.
-fn mean_ns(mode: &str, variant: Variant) -> Option<f64> {
-    let target = std::env::var_os("CARGO_TARGET_DIR")
-        .map(PathBuf::from)
-        .unwrap_or_else(|| PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("target"));
-    let path = target
-        .join("criterion")
-        .join(format!("step_{mode}"))
-        .join(variant.name())
-        .join("new/estimates.json");
-    let json: serde_json::Value = serde_json::from_slice(&std::fs::read(path).ok()?).ok()?;
-    json["mean"]["point_estimate"].as_f64()
-}
-
 fn main() {
     let base = paper();
     let runs: Vec<_> = Variant::ALL
@@ -135,7 +123,7 @@ fn main() {
     bench(&mut c, &runs);
     c.final_summary();
 
-    if mean_ns(MODES[0], Variant::CO).is_none() {
+    if common::mean_ns(&format!("step_{}", MODES[0]), Variant::CO.name()).is_none() {
         return; // `--test` or a filtered run: nothing to summarise.
     }
     println!("\nstep cost over its own {STEPS}-step closed-loop trajectory, this run:");
@@ -145,13 +133,13 @@ fn main() {
     );
     let base: Vec<f64> = MODES
         .iter()
-        .map(|m| mean_ns(m, Variant::CO).unwrap_or(f64::NAN))
+        .map(|m| common::mean_ns(&format!("step_{m}"), Variant::CO.name()).unwrap_or(f64::NAN))
         .collect();
     for (g, _, saturated) in &runs {
         let v = g.variant();
         let ns: Vec<f64> = MODES
             .iter()
-            .map(|m| mean_ns(m, v).unwrap_or(f64::NAN))
+            .map(|m| common::mean_ns(&format!("step_{m}"), v.name()).unwrap_or(f64::NAN))
             .collect();
         println!(
             "{:<8}{:>9.0}%{:>11.2} ({:.2}){:>11.2} ({:.2})",
