@@ -105,14 +105,11 @@ fn against_the_loop(
     };
     std::thread::scope(|scope| {
         let handle = scope.spawn(|| {
-            let mut l = BusLoop {
-                bus: daemon_end,
-                joints: vec![JointLoop::new(&cfg.joints[0], cfg.period_s)],
-                records: &records,
-                stats: Default::default(),
-                pending: None,
-                timing: Default::default(),
-            };
+            let mut l = BusLoop::new(
+                daemon_end,
+                vec![JointLoop::new(&cfg.joints[0], cfg.period_s)],
+                &records,
+            );
             // A watchdog tick after 50 ms without a trigger: long enough
             // that the script, however slow, never causes one by accident.
             l.run(&control, Duration::from_millis(50), None).unwrap()

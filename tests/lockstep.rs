@@ -47,14 +47,11 @@ fn run(exp: u32, variant: Variant) -> (Vec<Record>, Vec<tbac::sim::Sample>) {
     std::thread::scope(|s| {
         let served = s
             .spawn(move || servo.serve_lockstep(&mut servo_end, Duration::from_secs(5), |_, _| {}));
-        let mut l = BusLoop {
-            bus: daemon_end,
-            joints: vec![JointLoop::new(joint, cfg.period_s)],
-            records: &records,
-            stats: Default::default(),
-            pending: None,
-            timing: Default::default(),
-        };
+        let mut l = BusLoop::new(
+            daemon_end,
+            vec![JointLoop::new(joint, cfg.period_s)],
+            &records,
+        );
         let stats = l
             .run(&control, Duration::from_secs(5), Some(steps))
             .unwrap();
@@ -115,14 +112,11 @@ fn timer_mode_runs_end_to_end() {
     let stats = std::thread::scope(|s| {
         let served = s
             .spawn(move || servo.serve_lockstep(&mut servo_end, Duration::from_secs(5), |_, _| {}));
-        let mut l = BusLoop {
-            bus: daemon_end,
-            joints: vec![JointLoop::new(joint, cfg.period_s)],
-            records: &records,
-            stats: Default::default(),
-            pending: None,
-            timing: Default::default(),
-        };
+        let mut l = BusLoop::new(
+            daemon_end,
+            vec![JointLoop::new(joint, cfg.period_s)],
+            &records,
+        );
         let period = Duration::from_secs_f64(cfg.period_s);
         let stats = l
             .run_timer(&control, period, period * 6 / 10, None, Some(steps))

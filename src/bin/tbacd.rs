@@ -187,14 +187,7 @@ fn run(path: &Path, dry_run: bool) -> anyhow::Result<()> {
             } else {
                 Box::new(bus)
             };
-            let mut l = BusLoop {
-                bus,
-                joints,
-                records: &loop_records,
-                stats: RunStats::default(),
-                pending: None,
-                timing: Default::default(),
-            };
+            let mut l = BusLoop::new(bus, joints, &loop_records);
             let period = Duration::from_secs_f64(c.period_s);
             let stats = match c.trigger {
                 // A missing trigger becomes a watchdog tick after one period.

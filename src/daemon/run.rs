@@ -155,7 +155,19 @@ pub struct BusLoop<'a, B> {
     pub timing: Timing,
 }
 
-impl<B: Bus> BusLoop<'_, B> {
+impl<'a, B: Bus> BusLoop<'a, B> {
+    /// A loop over `bus` for `joints`, its records going to `records`.
+    pub fn new(bus: B, joints: Vec<JointLoop>, records: &'a ArrayQueue<Record>) -> BusLoop<'a, B> {
+        BusLoop {
+            bus,
+            joints,
+            records,
+            stats: RunStats::default(),
+            pending: None,
+            timing: Timing::default(),
+        }
+    }
+
     /// `frame` mode: a cycle runs when every joint's encoder sample has
     /// arrived. After `silence` (a period) without one, a watchdog tick
     /// runs instead: the monitor ages the inputs, so a silent bus faults

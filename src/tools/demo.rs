@@ -61,14 +61,7 @@ pub fn demo(
             .map(|_| rows)
         });
         let served = s.spawn(move || servo.serve_lockstep(&mut servo_bus, PATIENCE, |_, _| {}));
-        let mut l = BusLoop {
-            bus: daemon_bus,
-            joints: vec![JointLoop::new(joint, period)],
-            records: &queue,
-            stats: RunStats::default(),
-            pending: None,
-            timing: Default::default(),
-        };
+        let mut l = BusLoop::new(daemon_bus, vec![JointLoop::new(joint, period)], &queue);
         let run = l.run(&control, PATIENCE, Some(steps));
         let latency = Timing::summary(&l.timing.latency_ns);
         done.store(true, Ordering::Release);
