@@ -111,7 +111,7 @@ fn zero_frames(config: &DaemonConfig) -> anyhow::Result<Vec<Frame>> {
 }
 
 fn run(path: &Path, dry_run: bool) -> anyhow::Result<()> {
-    let config = load_daemon(path)?;
+    let mut config = load_daemon(path)?;
     tracing_subscriber::fmt()
         .with_env_filter(tracing_subscriber::EnvFilter::new(&config.log_level))
         .with_writer(std::io::stderr)
@@ -239,14 +239,23 @@ fn run(path: &Path, dry_run: bool) -> anyhow::Result<()> {
             tracing::info!("SIGUSR1: fault reset requested");
             control.reset.store(true, Ordering::Release);
         }
-        if reload.swap(false, Ordering::AcqRel) {
-            reload_config(path, &config);
+        if reload.swap(false, Ordering::AcqRel)
+            && let Some(decimation) = reload_config(path, &config)
+        {
+            config.telemetry_decimation = decimation;
         }
         while let Some(e) = control.events.pop() {
             match e {
                 LoopEvent::Fault { joint, fault } => {
                     tracing::error!("joint {}: fault: {fault}", config.joints[joint].name)
                 }
+                LoopEvent::Stats {
+                    cycles,
+                    missed_ticks,
+                    latency_us: [p50, p99, p999, max],
+                } => tracing::info!(
+                    "{cycles} cycles, {missed_ticks} ticks missed; latency p50 {p50:.1} µs, p99 {p99:.1} µs, p99.9 {p999:.1} µs, max {max:.1} µs"
+                ),
                 LoopEvent::ResetDone { joint } => {
                     tracing::info!("joint {}: fault reset", config.joints[joint].name)
                 }
@@ -307,17 +316,72 @@ fn run(path: &Path, dry_run: bool) -> anyhow::Result<()> {
     Ok(())
 }
 
-/// SIGHUP: re-reads the configuration. Nothing of it is safe to change
-/// while the joint moves (gains, limits, layouts, timing), so nothing is
-/// applied live: the daemon says what differs and that a restart applies it.
-fn reload_config(path: &Path, running: &DaemonConfig) {
-    match load_daemon(path) {
-        Err(e) => tracing::error!(
-            "SIGHUP: the new configuration is not valid, keeping the running one: {e}"
-        ),
-        Ok(new) if &new == running => tracing::info!("SIGHUP: configuration unchanged"),
-        Ok(_) => tracing::warn!(
-            "SIGHUP: the configuration changed; not applied live (gains, limits, layouts and timing need a restart)"
-        ),
+/// SIGHUP: re-reads the configuration. Only `telemetry.decimation` is
+/// safe to change while the joint moves; anything else (gains, limits,
+/// layouts, timing, the bus) is refused, by name of what differs, until a
+/// restart. Returns the new decimation when it is to be applied.
+fn reload_config(path: &Path, running: &DaemonConfig) -> Option<u32> {
+    let new = match load_daemon(path) {
+        Ok(new) => new,
+        Err(e) => {
+            tracing::error!(
+                "SIGHUP: the new configuration is not valid, keeping the running one: {e}"
+            );
+            return None;
+        }
+    };
+    let mut rest = new.clone();
+    rest.telemetry_decimation = running.telemetry_decimation;
+    rest.warnings.clone_from(&running.warnings);
+    if rest != *running {
+        let mut differs = Vec::new();
+        if (&rest.interface, rest.fd, rest.receive_timeout_s)
+            != (&running.interface, running.fd, running.receive_timeout_s)
+        {
+            differs.push("[bus]");
+        }
+        if (
+            rest.period_s,
+            rest.trigger,
+            rest.priority,
+            rest.cpu,
+            rest.lock_memory,
+            rest.require_rt,
+        ) != (
+            running.period_s,
+            running.trigger,
+            running.priority,
+            running.cpu,
+            running.lock_memory,
+            running.require_rt,
+        ) {
+            differs.push("[realtime]");
+        }
+        if rest.joints != running.joints {
+            differs.push("the joints ([controller], [safety], [frames], [plant])");
+        }
+        if (&rest.telemetry_file, rest.telemetry_bus, &rest.log_level)
+            != (
+                &running.telemetry_file,
+                running.telemetry_bus,
+                &running.log_level,
+            )
+        {
+            differs.push("[telemetry] file or bus, [logging]");
+        }
+        tracing::warn!(
+            "SIGHUP: refused, needs a restart: {}; nothing applied",
+            differs.join(", ")
+        );
+        return None;
     }
+    if new.telemetry_decimation == running.telemetry_decimation {
+        tracing::info!("SIGHUP: configuration unchanged");
+        return None;
+    }
+    tracing::info!(
+        "SIGHUP: applied telemetry.decimation = {}",
+        new.telemetry_decimation
+    );
+    Some(new.telemetry_decimation)
 }

@@ -70,6 +70,9 @@ pub struct Record {
     pub state: DaemonState,
     /// Its fault code (0: none).
     pub fault_code: u8,
+    /// From the trigger (frame mode) or the tick (timer mode) to the torque
+    /// frame's send [ns]; set by the runner, which has the clock.
+    pub latency_ns: u64,
 }
 
 /// The frames one cycle sends.
@@ -270,6 +273,7 @@ impl JointLoop {
                 saturated: diag.is_some_and(|d| d.saturated),
                 state: self.monitor.state(),
                 fault_code,
+                latency_ns: 0,
             },
         })
     }

@@ -40,6 +40,15 @@ pub enum LoopEvent {
         /// Index of the joint.
         joint: usize,
     },
+    /// Periodic statistics: cycles so far and the latency quantiles [µs].
+    Stats {
+        /// Cycles run.
+        cycles: u64,
+        /// Timer ticks missed so far.
+        missed_ticks: u64,
+        /// p50, p99, p99.9 and max latency [µs].
+        latency_us: [f64; 4],
+    },
     /// A reset request was refused for joint `joint`.
     ResetRefused {
         /// Index of the joint.
@@ -48,6 +57,9 @@ pub enum LoopEvent {
         why: ResetRefused,
     },
 }
+
+/// Cycles between two [`LoopEvent::Stats`]: 10 s at 1 kHz.
+pub const STATS_EVERY: u64 = 10_000;
 
 /// Shared between the loop and the rest of the process: requests in,
 /// state and events out. Lock-free, fixed size.
@@ -205,11 +217,7 @@ impl<'a, B: Bus> BusLoop<'a, B> {
                     self.stats.silent_cycles += 1;
                 }
                 let fault = bus_fault.take().or(self.pending.take());
-                self.cycle_with(fault, false, all, control)?;
-                if all {
-                    let ns = u64::try_from(trigger_at.elapsed().as_nanos()).unwrap_or(u64::MAX);
-                    self.timing.latency_ns.saturating_record(ns);
-                }
+                self.cycle_from(fault, false, all, control, all.then_some(trigger_at))?;
                 triggered.iter_mut().for_each(|t| *t = false);
                 last_cycle = Instant::now();
             }
@@ -277,9 +285,9 @@ impl<'a, B: Bus> BusLoop<'a, B> {
                 self.stats.silent_cycles += 1;
             }
             let fault = bus_fault.take().or(self.pending.take());
-            self.cycle_with(fault, late || missed_ticks > 0, true, control)?;
-            let ns = u64::try_from(now().saturating_sub(tick).as_nanos()).unwrap_or(u64::MAX);
-            self.timing.latency_ns.saturating_record(ns);
+            // The tick as an Instant, for the latency.
+            let since = Instant::now().checked_sub(now().saturating_sub(tick));
+            self.cycle_from(fault, late || missed_ticks > 0, true, control, since)?;
             triggered.iter_mut().for_each(|t| *t = false);
             tick += period;
             missed_ticks = 0;
@@ -339,6 +347,18 @@ impl<'a, B: Bus> BusLoop<'a, B> {
         step: bool,
         control: &Control,
     ) -> Result<(), RunError> {
+        self.cycle_from(bus_fault, deadline_missed, step, control, None)
+    }
+
+    /// [`Self::cycle_with`], the records' latency measured from `since`.
+    fn cycle_from(
+        &mut self,
+        bus_fault: Option<BusFault>,
+        deadline_missed: bool,
+        step: bool,
+        control: &Control,
+        since: Option<Instant>,
+    ) -> Result<(), RunError> {
         let n = self.stats.cycles;
         if control.reset.swap(false, Ordering::AcqRel) {
             for (i, j) in self.joints.iter_mut().enumerate() {
@@ -376,7 +396,13 @@ impl<'a, B: Bus> BusLoop<'a, B> {
                     Err(e) => return Err(e.into()),
                 }
             }
-            if step && self.records.push(out.record).is_err() {
+            let mut record = out.record;
+            if let Some(t0) = since {
+                let ns = u64::try_from(t0.elapsed().as_nanos()).unwrap_or(u64::MAX);
+                record.latency_ns = ns;
+                self.timing.latency_ns.saturating_record(ns);
+            }
+            if step && self.records.push(record).is_err() {
                 self.stats.dropped_records += 1;
             }
         }
@@ -385,6 +411,15 @@ impl<'a, B: Bus> BusLoop<'a, B> {
             return Ok(());
         }
         self.stats.cycles += 1;
+        if self.stats.cycles.is_multiple_of(STATS_EVERY) {
+            let h = &self.timing.latency_ns;
+            let us = |q: f64| h.value_at_quantile(q) as f64 / 1e3;
+            let _ = control.events.push(LoopEvent::Stats {
+                cycles: self.stats.cycles,
+                missed_ticks: self.stats.missed_ticks,
+                latency_us: [us(0.5), us(0.99), us(0.999), h.max() as f64 / 1e3],
+            });
+        }
         control.cycles.store(self.stats.cycles, Ordering::Release);
         control.state.store(worst as u8, Ordering::Release);
         Ok(())

@@ -24,7 +24,7 @@ pub const HEADER: [&str; 10] = [
 
 /// A record as a CSV row of [`HEADER`]; `period_s` [s] turns the cycle
 /// into time.
-pub fn row(r: &Record, period_s: f64) -> (f64, f64, f64, f64, f64, f64, f64, u8, u8, u8) {
+pub fn row(r: &Record, period_s: f64) -> (f64, f64, f64, f64, f64, f64, f64, u8, u8, u8, f64) {
     (
         r.cycle as f64 * period_s,
         r.q_s,
@@ -36,6 +36,7 @@ pub fn row(r: &Record, period_s: f64) -> (f64, f64, f64, f64, f64, f64, f64, u8,
         u8::from(r.saturated),
         r.state as u8,
         r.fault_code,
+        r.latency_ns as f64 / 1e3,
     )
 }
 
