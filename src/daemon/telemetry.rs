@@ -9,7 +9,7 @@ use std::sync::atomic::{AtomicBool, Ordering};
 use std::time::Duration;
 
 /// The CSV columns.
-pub const HEADER: [&str; 10] = [
+pub const HEADER: [&str; 11] = [
     "t",
     "qs",
     "qx",
@@ -20,6 +20,7 @@ pub const HEADER: [&str; 10] = [
     "saturated",
     "state",
     "fault_code",
+    "latency_us",
 ];
 
 /// A record as a CSV row of [`HEADER`]; `period_s` [s] turns the cycle
