@@ -60,7 +60,9 @@ fn main() {
             let _ = j.accept(black_box(ff));
             let _ = j.accept(black_box(ef));
             if let Ok(out) = j.cycle(k, false, None, true) {
-                let _ = daemon.send(&out.torque);
+                if let Some(t) = &out.torque {
+                    let _ = daemon.send(t);
+                }
                 let _ = daemon.send(&out.status);
                 let _ = records.force_push(out.record);
             }

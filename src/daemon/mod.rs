@@ -78,8 +78,10 @@ pub struct Record {
 /// The frames one cycle sends.
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct Output {
-    /// Torque command.
-    pub torque: Frame,
+    /// Torque command; none on a watchdog tick while running or starting
+    /// (a lock-step servo must see one command per measurement), zero
+    /// torque on every tick once faulted or stopped.
+    pub torque: Option<Frame>,
     /// Status / heartbeat.
     pub status: Frame,
     /// Telemetry.
@@ -205,7 +207,8 @@ impl JointLoop {
     /// One control cycle with the inputs that arrived since the last. With
     /// `step` false it is a watchdog tick: the monitor ages and checks the
     /// inputs (so a silent bus faults to zero torque in time) but the
-    /// controller does not advance, and the last torque is held.
+    /// controller does not advance; no command is sent unless the monitor
+    /// has faulted, when zero torque goes out.
     pub fn cycle(
         &mut self,
         cycle: u64,
@@ -248,11 +251,20 @@ impl JointLoop {
         let cmd = self.monitor.command(proposed);
         self.last_tau = cmd.torque_nm;
         self.counter = self.counter.wrapping_add(1);
-        let torque = self.layouts.torque.encode(&TorqueCommand {
-            torque_nm: cmd.torque_nm,
-            enable: cmd.enable,
-            counter: self.counter,
-        })?;
+        let send = step
+            || matches!(
+                self.monitor.state(),
+                DaemonState::Fault | DaemonState::Stopped
+            );
+        let torque = send
+            .then(|| {
+                self.layouts.torque.encode(&TorqueCommand {
+                    torque_nm: cmd.torque_nm,
+                    enable: cmd.enable,
+                    counter: self.counter,
+                })
+            })
+            .transpose()?;
         let fault_code = self.monitor.fault().map_or(0, |f| f.code());
         let status = self.layouts.status.encode(&Status {
             state: self.monitor.state(),

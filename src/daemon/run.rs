@@ -225,7 +225,8 @@ impl<'a, B: Bus> BusLoop<'a, B> {
         for j in &mut self.joints {
             j.stop();
         }
-        self.cycle(None, control)?;
+        // Zero torque on the way out, best effort: the other end may be gone.
+        let _ = self.cycle(None, control);
         Ok(self.stats)
     }
 
@@ -300,7 +301,8 @@ impl<'a, B: Bus> BusLoop<'a, B> {
         for j in &mut self.joints {
             j.stop();
         }
-        self.cycle(None, control)?;
+        // Zero torque on the way out, best effort: the other end may be gone.
+        let _ = self.cycle(None, control);
         Ok(self.stats)
     }
 
@@ -370,6 +372,7 @@ impl<'a, B: Bus> BusLoop<'a, B> {
             }
         }
         let mut worst = DaemonState::Running;
+        let mut fatal: Option<BusError> = None;
         for (i, j) in self.joints.iter_mut().enumerate() {
             let before = j.monitor().state();
             let out = j.cycle(n, deadline_missed, bus_fault, step)?;
@@ -386,14 +389,15 @@ impl<'a, B: Bus> BusLoop<'a, B> {
                 (DaemonState::Starting, _) | (_, DaemonState::Starting) => DaemonState::Starting,
                 _ => DaemonState::Running,
             };
-            for frame in [out.torque, out.status] {
-                match self.bus.send(&frame) {
+            for frame in out.torque.iter().chain([&out.status]) {
+                match self.bus.send(frame) {
                     Ok(()) => {}
                     Err(e) if e.kind() == ErrorKind::Retry => {
                         self.stats.send_retries += 1;
                         self.pending = Some(BusFault::NoBuffers);
                     }
-                    Err(e) => return Err(e.into()),
+                    // Reported after the cycle is recorded and counted.
+                    Err(e) => fatal = fatal.or(Some(e)),
                 }
             }
             let mut record = out.record;
@@ -408,7 +412,7 @@ impl<'a, B: Bus> BusLoop<'a, B> {
         }
         if !step {
             control.state.store(worst as u8, Ordering::Release);
-            return Ok(());
+            return fatal.map_or(Ok(()), |e| Err(e.into()));
         }
         self.stats.cycles += 1;
         if self.stats.cycles.is_multiple_of(STATS_EVERY) {
@@ -422,6 +426,6 @@ impl<'a, B: Bus> BusLoop<'a, B> {
         }
         control.cycles.store(self.stats.cycles, Ordering::Release);
         control.state.store(worst as u8, Ordering::Release);
-        Ok(())
+        fatal.map_or(Ok(()), |e| Err(e.into()))
     }
 }
