@@ -189,25 +189,41 @@ fn timer_mode_runs_end_to_end_and_reports_its_statistics() {
     );
     wait_for(&dir.path().join("telemetry.csv"));
     let scenario = Path::new(ROOT).join("config/scenarios/exp3.toml");
-    let mut sim = Command::new(env!("CARGO_BIN_EXE_tbac-sim"))
-        .args([
+    let sim_log = dir.path().join("sim.log");
+    let mut sim = spawn(
+        env!("CARGO_BIN_EXE_tbac-sim"),
+        &[
             "--config",
             cfg.to_str().unwrap(),
             "--scenario",
             scenario.to_str().unwrap(),
-        ])
-        .args(["--timeout-s", "20"])
-        .spawn()
-        .unwrap();
-    std::thread::sleep(Duration::from_secs(3));
+            "--timeout-s",
+            "20",
+        ],
+        &sim_log,
+    );
+    // Running once both inputs are fresh; then a while in timer mode.
+    let log_path = dir.path().join("tbacd.log");
+    let t0 = Instant::now();
+    while !std::fs::read_to_string(&log_path)
+        .unwrap()
+        .contains("inputs fresh: running")
+    {
+        let sim_says = std::fs::read_to_string(&sim_log).unwrap_or_default();
+        assert!(
+            t0.elapsed() < Duration::from_secs(60),
+            "never running; tbac-sim: {sim_says}"
+        );
+        std::thread::sleep(Duration::from_millis(50));
+    }
+    std::thread::sleep(Duration::from_secs(2));
     let status = terminate(daemon, Duration::from_secs(3));
-    let log = std::fs::read_to_string(dir.path().join("tbacd.log")).unwrap();
+    let log = std::fs::read_to_string(&log_path).unwrap();
     assert!(status.success(), "{log}");
     assert!(
         log.contains("latency p50") && log.contains("wake-up p50"),
         "{log}"
     );
-    assert!(log.contains("inputs fresh: running"), "{log}");
     let _ = sim.kill();
     let _ = sim.wait();
     assert!(!telemetry(dir.path()).is_empty());
