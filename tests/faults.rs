@@ -11,7 +11,7 @@ use std::sync::atomic::Ordering;
 use std::time::Duration;
 use tbac::bus::{Bus, Event, Loopback, loopback};
 use tbac::config::{DaemonConfig, load_daemon};
-use tbac::daemon::run::{BusLoop, Control, LoopEvent};
+use tbac::daemon::run::{BusLoop, Control, LoopEvent, RunStats};
 use tbac::daemon::{JointLoop, Record};
 use tbac::wire::{DaemonState, EncoderSample, ForceSample, Frame, FrameId, Status, TorqueCommand};
 
@@ -87,11 +87,11 @@ impl Script {
     }
 }
 
-/// Runs `script` against the loop; returns the script, the records and
-/// the loop's events.
+/// Runs `script` against the loop; returns the script, the records, the
+/// loop's events and its counters.
 fn against_the_loop(
     script: impl FnOnce(&mut Script, &Control) + Send,
-) -> (Script, Vec<Record>, Vec<LoopEvent>) {
+) -> (Script, Vec<Record>, Vec<LoopEvent>, RunStats) {
     let cfg = config();
     let (daemon_end, test_end) = loopback();
     let records = crossbeam::queue::ArrayQueue::new(100_000);
@@ -103,7 +103,7 @@ fn against_the_loop(
         torques: Vec::new(),
         statuses: Vec::new(),
     };
-    std::thread::scope(|scope| {
+    let stats = std::thread::scope(|scope| {
         let handle = scope.spawn(|| {
             let mut l = BusLoop::new(
                 daemon_end,
@@ -120,10 +120,11 @@ fn against_the_loop(
         control.stop.store(true, Ordering::Release);
         // Wake the loop so it sees the stop.
         s.bus.send(&s.encoder(0.0, 0)).unwrap();
-        handle.join().unwrap();
+        let stats = handle.join().unwrap();
         if let Err(p) = outcome {
             std::panic::resume_unwind(p);
         }
+        stats
     });
     // What is left on the bus, the final zero torque among it.
     while let Ok(Some(Event::Frame(f))) = s.bus.recv(Duration::from_millis(50)) {
@@ -147,7 +148,7 @@ fn against_the_loop(
     );
     let recs = std::iter::from_fn(|| records.pop()).collect();
     let events = std::iter::from_fn(|| control.events.pop()).collect();
-    (s, recs, events)
+    (s, recs, events, stats)
 }
 
 fn running_with_torque(s: &mut Script) {
@@ -163,7 +164,7 @@ fn running_with_torque(s: &mut Script) {
 
 #[test]
 fn a_silent_encoder_faults_to_zero_torque_within_the_staleness_bound() {
-    let (s, _, events) = against_the_loop(|s, _| {
+    let (s, _, events, _) = against_the_loop(|s, _| {
         running_with_torque(s);
         let before = s.torques.len();
         let stale = s.cfg.joints[0].safety.encoder_stale_cycles as usize;
@@ -196,7 +197,7 @@ fn a_silent_encoder_faults_to_zero_torque_within_the_staleness_bound() {
 
 #[test]
 fn bad_frames_are_counted_never_acted_on() {
-    let (_, recs, _) = against_the_loop(|s, _| {
+    let (_, recs, _, stats) = against_the_loop(|s, _| {
         running_with_torque(s);
         let l = s.cfg.joints[0].layouts;
         for i in 0..20u64 {
@@ -249,7 +250,7 @@ fn a_flood_of_unrelated_ids_does_not_stop_the_loop() {
 
 #[test]
 fn reset_is_refused_while_inputs_are_bad_and_restarts_bumplessly_when_good() {
-    let (_, _, events) = against_the_loop(|s, control| {
+    let (_, _, events, _) = against_the_loop(|s, control| {
         running_with_torque(s);
         // Out of the joint's limits: fault.
         s.counter += 1;

@@ -102,6 +102,8 @@ pub struct JointLoop {
     last_q: f64,
     last_f: f64,
     controller: Option<State>,
+    /// The force command f_d [Nm]: 0, as the configuration has no source
+    /// for it yet (an upper-level command frame would set it).
     f_d: f64,
     /// The torque last sent [Nm], held on watchdog ticks.
     last_tau: f64,

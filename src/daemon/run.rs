@@ -3,7 +3,7 @@
 //! it produces, and hands the records to a lock-free queue that a non-RT
 //! thread drains. Nothing here allocates once the loop runs.
 
-use super::{Accepted, JointLoop, Record};
+use super::{Accepted, JointLoop, Record, Refused};
 use crate::bus::{Bus, BusError, ErrorKind, Event};
 use crate::safety::{BusFault, Fault, ResetRefused};
 use crate::wire::{DaemonState, Frame, FrameId};
@@ -147,6 +147,9 @@ pub struct RunStats {
     pub send_retries: u64,
     /// Timer ticks skipped by overrunning cycles.
     pub missed_ticks: u64,
+    /// Frames refused by the joints (wrong length, bad counter, bad
+    /// value) and frames lost (counter jumps), all joints together.
+    pub refused: Refused,
 }
 
 /// The loop over a bus, in `frame` mode ([`BusLoop::run`]) or `timer`
@@ -168,6 +171,19 @@ pub struct BusLoop<'a, B> {
 }
 
 impl<'a, B: Bus> BusLoop<'a, B> {
+    /// The joints' refused-frame counts, added up.
+    pub fn refused(&self) -> Refused {
+        self.joints
+            .iter()
+            .map(JointLoop::refused)
+            .fold(Refused::default(), |a, r| Refused {
+                length: a.length + r.length,
+                counter: a.counter + r.counter,
+                value: a.value + r.value,
+                lost: a.lost + r.lost,
+            })
+    }
+
     /// A loop over `bus` for `joints`, its records going to `records`.
     pub fn new(bus: B, joints: Vec<JointLoop>, records: &'a ArrayQueue<Record>) -> BusLoop<'a, B> {
         BusLoop {
@@ -227,6 +243,7 @@ impl<'a, B: Bus> BusLoop<'a, B> {
         }
         // Zero torque on the way out, best effort: the other end may be gone.
         let _ = self.cycle(None, control);
+        self.stats.refused = self.refused();
         Ok(self.stats)
     }
 
@@ -303,6 +320,7 @@ impl<'a, B: Bus> BusLoop<'a, B> {
         }
         // Zero torque on the way out, best effort: the other end may be gone.
         let _ = self.cycle(None, control);
+        self.stats.refused = self.refused();
         Ok(self.stats)
     }
 
