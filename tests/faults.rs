@@ -225,11 +225,14 @@ fn bad_frames_are_counted_never_acted_on() {
             s.statuses.last()
         );
     });
-    // The replayed encoder (0.5 rad) never reached the controller.
+    // The replayed encoder (0.5 rad) never reached the controller, and
+    // every bad frame was counted.
     assert!(
         recs.iter().all(|r| r.q_s == 0.0),
         "a refused frame was used"
     );
+    let r = stats.refused;
+    assert_eq!((r.value, r.length, r.counter), (20, 20, 19), "{r:?}");
 }
 
 #[test]
