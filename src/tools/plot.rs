@@ -70,13 +70,16 @@ impl Row {
     }
 }
 
-/// Reads the rows of a CSV whose leading columns are `t,qs,qx,tau,f,fd`
+/// The columns every run's CSV starts with, `tbac sim`'s and the daemon's
+/// telemetry alike, so that one reader plots both.
+pub const LEADING_COLUMNS: [&str; 6] = ["t", "qs", "qx", "tau", "f", "fd"];
+
+/// Reads the rows of a CSV whose leading columns are [`LEADING_COLUMNS`]
 /// (`tbac sim`'s and the daemon's telemetry); other columns are ignored.
 pub fn read_rows(input: impl std::io::Read) -> Result<Vec<Row>, String> {
     let mut r = csv::Reader::from_reader(input);
     let header = r.headers().map_err(|e| e.to_string())?.clone();
-    let want = ["t", "qs", "qx", "tau", "f", "fd"];
-    if header.iter().take(6).ne(want) {
+    if header.iter().take(6).ne(LEADING_COLUMNS) {
         return Err(format!(
             "line 1: expected the columns to start t,qs,qx,tau,f,fd, found {}",
             header.iter().collect::<Vec<_>>().join(",")

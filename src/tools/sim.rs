@@ -169,3 +169,12 @@ pub fn write_table(
     }
     Ok(())
 }
+
+#[cfg(test)]
+mod tests {
+    #[test]
+    fn the_csv_starts_with_the_shared_columns() {
+        assert!(super::CSV_HEADER.starts_with(&crate::tools::plot::LEADING_COLUMNS));
+        assert!(crate::daemon::telemetry::HEADER.starts_with(&crate::tools::plot::LEADING_COLUMNS));
+    }
+}
