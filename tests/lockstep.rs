@@ -8,10 +8,10 @@
 use crossbeam::queue::ArrayQueue;
 use std::path::Path;
 use std::time::Duration;
-use tbac::bus::loopback;
+use tbac::bus::{Loopback, loopback};
 use tbac::config::{DaemonConfig, RawDaemon, load_scenario};
 use tbac::control::Variant;
-use tbac::daemon::run::{BusLoop, Control};
+use tbac::daemon::run::{BusLoop, Control, RunStats};
 use tbac::daemon::{JointLoop, Record};
 use tbac::sim::servo::Servo;
 use tbac::sim::simulate;
@@ -32,19 +32,20 @@ fn config(variant: Variant) -> DaemonConfig {
         .unwrap()
 }
 
-fn run(exp: u32, variant: Variant) -> (Vec<Record>, Vec<tbac::sim::Sample>) {
-    let cfg = config(variant);
-    let scenario =
-        load_scenario(&Path::new(ROOT).join(format!("config/scenarios/exp{exp}.toml"))).unwrap();
+/// Runs the loop, driven by `drive`, against the lock-step servo on
+/// `scenario`; returns the records, the loop's counters and the steps.
+fn against_servo(
+    cfg: &DaemonConfig,
+    scenario: &tbac::sim::Scenario,
+    drive: impl FnOnce(&mut BusLoop<'_, Loopback>, &Control, u64) -> RunStats,
+) -> (Vec<Record>, RunStats, u64) {
     let joint = &cfg.joints[0];
-    let offline = simulate(&joint.gains, &scenario).unwrap();
-
     let (daemon_end, mut servo_end) = loopback();
-    let mut servo = Servo::new(&scenario, cfg.period_s, joint.layouts).unwrap();
+    let mut servo = Servo::new(scenario, cfg.period_s, joint.layouts).unwrap();
     let steps = servo.world().steps();
     let records = ArrayQueue::new(usize::try_from(steps).unwrap() + 16);
     let control = Control::default();
-    std::thread::scope(|s| {
+    let stats = std::thread::scope(|s| {
         let served = s
             .spawn(move || servo.serve_lockstep(&mut servo_end, Duration::from_secs(5), |_, _| {}));
         let mut l = BusLoop::new(
@@ -52,14 +53,24 @@ fn run(exp: u32, variant: Variant) -> (Vec<Record>, Vec<tbac::sim::Sample>) {
             vec![JointLoop::new(joint, cfg.period_s)],
             &records,
         );
-        let stats = l
-            .run(&control, Duration::from_secs(5), Some(steps))
-            .unwrap();
-        assert_eq!(stats.cycles, steps + 1, "{stats:?}");
-        assert_eq!(stats.silent_cycles, 0);
+        let stats = drive(&mut l, &control, steps);
         assert_eq!(served.join().unwrap().unwrap(), steps);
+        stats
     });
     let recs: Vec<Record> = std::iter::from_fn(|| records.pop()).collect();
+    (recs, stats, steps)
+}
+
+fn run(exp: u32, variant: Variant) -> (Vec<Record>, Vec<tbac::sim::Sample>) {
+    let cfg = config(variant);
+    let scenario =
+        load_scenario(&Path::new(ROOT).join(format!("config/scenarios/exp{exp}.toml"))).unwrap();
+    let offline = simulate(&cfg.joints[0].gains, &scenario).unwrap();
+    let (recs, stats, steps) = against_servo(&cfg, &scenario, |l, control, steps| {
+        l.run(control, Duration::from_secs(5), Some(steps)).unwrap()
+    });
+    assert_eq!(stats.cycles, steps + 1, "{stats:?}");
+    assert_eq!(stats.silent_cycles, 0);
     (recs, offline)
 }
 
@@ -102,31 +113,16 @@ fn timer_mode_runs_end_to_end() {
         .unwrap()
         .validate()
         .unwrap();
-    let joint = &cfg.joints[0];
-    let offline = simulate(&joint.gains, &scenario).unwrap();
-    let (daemon_end, mut servo_end) = loopback();
-    let mut servo = Servo::new(&scenario, cfg.period_s, joint.layouts).unwrap();
-    let steps = servo.world().steps();
-    let records = ArrayQueue::new(usize::try_from(steps).unwrap() + 16);
-    let control = Control::default();
-    let stats = std::thread::scope(|s| {
-        let served = s
-            .spawn(move || servo.serve_lockstep(&mut servo_end, Duration::from_secs(5), |_, _| {}));
-        let mut l = BusLoop::new(
-            daemon_end,
-            vec![JointLoop::new(joint, cfg.period_s)],
-            &records,
-        );
-        let period = Duration::from_secs_f64(cfg.period_s);
+    let offline = simulate(&cfg.joints[0].gains, &scenario).unwrap();
+    let period = Duration::from_secs_f64(cfg.period_s);
+    let (recs, stats, steps) = against_servo(&cfg, &scenario, |l, control, steps| {
         let stats = l
-            .run_timer(&control, period, period * 6 / 10, None, Some(steps))
+            .run_timer(control, period, period * 6 / 10, None, Some(steps))
             .unwrap();
         assert_eq!(l.timing.wakeup_ns.len(), steps, "a wake-up per tick");
-        served.join().unwrap().unwrap();
         stats
     });
     assert_eq!(stats.cycles, steps + 1);
-    let recs: Vec<Record> = std::iter::from_fn(|| records.pop()).collect();
     assert!(recs.iter().all(|r| r.tau.abs() <= 8.0));
     if stats.missed_ticks == 0 && stats.silent_cycles == 0 {
         // Nothing late: the same run as offline.
