@@ -46,8 +46,8 @@ fn against_servo(
     let records = ArrayQueue::new(usize::try_from(steps).unwrap() + 16);
     let control = Control::default();
     let stats = std::thread::scope(|s| {
-        let served = s
-            .spawn(move || servo.serve_lockstep(&mut servo_end, Duration::from_secs(5), |_, _| {}));
+        let served =
+            s.spawn(move || servo.serve_lockstep(&mut servo_end, Duration::from_secs(5), |_| {}));
         let mut l = BusLoop::new(
             daemon_end,
             vec![JointLoop::new(joint, cfg.period_s)],

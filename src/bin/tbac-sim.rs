@@ -3,7 +3,7 @@
 //! hardware-in-the-loop tests of `tbacd`.
 
 use anyhow::Context;
-use clap::Parser;
+use clap::{Parser, ValueEnum};
 use std::io::Write;
 use std::path::PathBuf;
 use std::process::ExitCode;
@@ -12,25 +12,43 @@ use tbac::bus::SocketCan;
 use tbac::config::{load_daemon, load_scenario};
 use tbac::sim::servo::Servo;
 
+#[derive(Clone, Copy, Debug, PartialEq, Eq, ValueEnum)]
+enum Mode {
+    /// The plant advances one period per torque command: deterministic
+    /// whatever the machine's timing.
+    Lockstep,
+    /// The plant advances at its own clock, one period per period of wall
+    /// time, and the samples go out whether or not commands come.
+    Realtime,
+}
+
 #[derive(Parser)]
 #[command(version, about = "Simulated servo and force sensor on SocketCAN")]
 struct Cli {
     /// The daemon's configuration (frame layout, period).
     #[arg(long)]
     config: PathBuf,
-    /// The scenario to simulate.
+    /// The scenario to simulate (plant, drive, sensor faults).
     #[arg(long)]
     scenario: PathBuf,
     /// The interface.
     #[arg(long, default_value = "vcan0")]
     iface: String,
-    /// Write the true plant state after each command here.
+    /// How time advances.
+    #[arg(long, value_enum, default_value_t = Mode::Lockstep)]
+    mode: Mode,
+    /// Write the true plant state and the drive's view after each period
+    /// here.
     #[arg(long)]
     csv: Option<PathBuf>,
-    /// Give up after this long without a torque command [s].
+    /// Lock-step: give up after this long without a torque command [s].
     #[arg(long, default_value_t = 5.0)]
     timeout_s: f64,
 }
+
+/// The CSV's columns: time, the command the drive holds, the plant's true
+/// state, the drive's status bits and the valid commands so far.
+const HEADER: &str = "t,torque,q_link,v_link,q_motor,tau_applied,f_contact,drive_status,commands";
 
 fn run(cli: &Cli) -> anyhow::Result<u64> {
     let cfg = load_daemon(&cli.config)?;
@@ -46,28 +64,38 @@ fn run(cli: &Cli) -> anyhow::Result<u64> {
         None => None,
     };
     if let Some(o) = &mut out {
-        writeln!(o, "t,torque,q_link,v_link,q_motor,tau_applied,f_contact")?;
+        writeln!(o, "{HEADER}")?;
     }
-    let n = servo.serve_lockstep(
-        &mut bus,
-        Duration::from_secs_f64(cli.timeout_s),
-        |cmd, world| {
-            if let Some(o) = &mut out {
-                let t = world.truth();
-                let _ = writeln!(
-                    o,
-                    "{},{},{},{},{},{},{}",
-                    world.time_s(),
-                    cmd.torque_nm,
-                    t.q_link,
-                    t.v_link,
-                    t.q_motor,
-                    t.tau_applied,
-                    t.f_contact
-                );
-            }
-        },
-    )?;
+    let mut written = Ok(());
+    let each = |s: &Servo| {
+        if let Some(o) = &mut out
+            && written.is_ok()
+        {
+            let (w, t) = (s.world(), s.world().truth());
+            written = writeln!(
+                o,
+                "{},{},{},{},{},{},{},{},{}",
+                w.time_s(),
+                s.held_nm(),
+                t.q_link,
+                t.v_link,
+                t.q_motor,
+                t.tau_applied,
+                t.f_contact,
+                s.status(),
+                s.received()
+            );
+        }
+    };
+    let n = match cli.mode {
+        Mode::Lockstep => {
+            let timeout = Duration::try_from_secs_f64(cli.timeout_s)
+                .with_context(|| format!("--timeout-s {}: not a duration", cli.timeout_s))?;
+            servo.serve_lockstep(&mut bus, timeout, each)?
+        }
+        Mode::Realtime => servo.serve_realtime(&mut bus, each)?,
+    };
+    written.context("cannot write the CSV")?;
     if let Some(o) = &mut out {
         o.flush()?;
     }

@@ -43,6 +43,9 @@ pub struct RawScenario {
     /// The force command f_d; 0 where no event is active.
     #[serde(default)]
     pub force_command: Vec<RawForce>,
+    /// Force-sensor faults, to drive the daemon's fault handling.
+    #[serde(default)]
+    pub sensor_fault: Vec<RawSensorFault>,
 }
 
 /// `[plant]`: M_r q̈ + B_r q̇ = τ + f + f_e, plus Coulomb friction.
@@ -70,6 +73,12 @@ pub struct RawDrive {
     /// Command delay in control periods: τ(k) acts during period k + N.
     #[serde(default)]
     pub delay_periods: u32,
+    /// The drive's watchdog [s]: once armed by a first valid command, no
+    /// valid command for this long zeroes the torque and sets bit 0 of its
+    /// status until commands come again. None if absent. Only `tbac-sim`
+    /// in real-time mode can trip it: in lock-step the commands are the
+    /// clock.
+    pub watchdog_s: Option<f64>,
 }
 
 /// `[compliance]`: the motor (encoder side) and the link (sensor side)
@@ -153,6 +162,50 @@ pub struct RawHold {
     pub damping: f64,
 }
 
+/// `[[sensor_fault]]`: the force sensor misbehaves on [start_s, end_s).
+#[derive(Clone, Copy, Debug, Deserialize, PartialEq)]
+#[serde(deny_unknown_fields)]
+pub struct RawSensorFault {
+    /// What it does.
+    pub kind: SensorFaultKind,
+    /// Start [s].
+    pub start_s: f64,
+    /// End [s].
+    pub end_s: f64,
+    /// `saturate`: the reading it is pinned at [Nm], its full scale with
+    /// a sign; `drift`: the rate its offset grows at from `start_s`
+    /// [Nm/s]; unused (0) by `freeze` and `silent`.
+    #[serde(default)]
+    pub value: f64,
+}
+
+/// The ways a force sensor fails.
+#[derive(Clone, Copy, Debug, Deserialize, PartialEq, Eq)]
+#[serde(rename_all = "lowercase")]
+pub enum SensorFaultKind {
+    /// Reads `value` and reports saturation (status bit 0).
+    Saturate,
+    /// Its offset grows by `value` Nm/s.
+    Drift,
+    /// Repeats its last frame, counter included.
+    Freeze,
+    /// Sends nothing.
+    Silent,
+}
+
+/// The sensor faults active at one instant.
+#[derive(Clone, Copy, Debug, Default, PartialEq)]
+pub struct SensorFaults {
+    /// Pinned at this reading [Nm], saturation reported.
+    pub saturated_at: Option<f64>,
+    /// Offset from drift [Nm].
+    pub drift_nm: f64,
+    /// Repeating its last frame.
+    pub frozen: bool,
+    /// Sending nothing.
+    pub silent: bool,
+}
+
 /// A validated scenario: every rule of [`RawScenario::validate`] holds.
 #[derive(Clone, Debug, PartialEq)]
 pub struct Scenario {
@@ -231,6 +284,24 @@ impl Problems {
 }
 
 impl RawScenario {
+    /// The sensor faults active at `t` [s]. Overlapping drifts add up;
+    /// of overlapping saturations the last listed wins.
+    pub fn sensor_faults(&self, t: f64) -> SensorFaults {
+        let mut out = SensorFaults::default();
+        for e in &self.sensor_fault {
+            if t < e.start_s || t >= e.end_s {
+                continue;
+            }
+            match e.kind {
+                SensorFaultKind::Saturate => out.saturated_at = Some(e.value),
+                SensorFaultKind::Drift => out.drift_nm += e.value * (t - e.start_s),
+                SensorFaultKind::Freeze => out.frozen = true,
+                SensorFaultKind::Silent => out.silent = true,
+            }
+        }
+        out
+    }
+
     /// Parses a scenario document.
     pub fn parse(text: &str) -> Result<RawScenario, toml::de::Error> {
         toml::from_str(text)
@@ -247,6 +318,9 @@ impl RawScenario {
         p.finite("plant.initial_position", plant.initial_position);
         if let Some(limit) = self.drive.torque_limit {
             p.positive("drive.torque_limit", limit);
+        }
+        if let Some(w) = self.drive.watchdog_s {
+            p.positive("drive.watchdog_s", w);
         }
         if let Some(c) = &self.compliance {
             p.check(
@@ -296,6 +370,26 @@ impl RawScenario {
             p.positive(&format!("{key}.stiffness"), h.stiffness);
             p.nonneg(&format!("{key}.damping"), h.damping);
         }
+        for (i, e) in self.sensor_fault.iter().enumerate() {
+            let key = format!("sensor_fault[{i}]");
+            p.interval(&key, e.start_s, e.end_s);
+            let key = format!("{key}.value");
+            match e.kind {
+                SensorFaultKind::Saturate => p.check(
+                    e.value.is_finite() && e.value != 0.0,
+                    &key,
+                    e.value,
+                    "saturate: the reading, must be finite and not 0",
+                ),
+                SensorFaultKind::Drift => p.finite(&key, e.value),
+                SensorFaultKind::Freeze | SensorFaultKind::Silent => p.check(
+                    e.value == 0.0,
+                    &key,
+                    e.value,
+                    "freeze and silent take no value",
+                ),
+            }
+        }
         if p.0.is_empty() {
             Ok(Scenario { raw: self })
         } else {
@@ -337,6 +431,51 @@ mod tests {
         end_s = 4.0
         value = -2.0
     "#;
+
+    #[test]
+    fn sensor_faults_by_time() {
+        let text = format!(
+            "{ISSUE_EXAMPLE}
+            [[sensor_fault]]
+            kind = \"drift\"
+            start_s = 1.0
+            end_s = 3.0
+            value = 0.5
+            [[sensor_fault]]
+            kind = \"saturate\"
+            start_s = 2.0
+            end_s = 2.5
+            value = -50.0
+            [[sensor_fault]]
+            kind = \"freeze\"
+            start_s = 2.2
+            end_s = 2.3
+            [[sensor_fault]]
+            kind = \"silent\"
+            start_s = 3.0
+            end_s = 3.5
+            "
+        );
+        let s = RawScenario::parse(&text).unwrap().validate().unwrap();
+        let at = |t| s.get().sensor_faults(t);
+        assert_eq!(at(0.5), SensorFaults::default());
+        assert_eq!(at(1.5).drift_nm, 0.25);
+        let f = at(2.25);
+        assert_eq!(f.saturated_at, Some(-50.0));
+        assert!(f.frozen && !f.silent);
+        assert!(at(3.0).silent);
+        assert_eq!(at(3.0).drift_nm, 0.0);
+        assert_eq!(at(3.5), SensorFaults::default());
+
+        let bad = text
+            .replace("value = -50.0", "value = 0.0")
+            .replace("end_s = 2.3", "end_s = 2.3\nvalue = 1.0");
+        let problems = RawScenario::parse(&bad).unwrap().validate().unwrap_err();
+        assert_eq!(problems.len(), 2, "{problems:?}");
+        let bad = text.replace("kind = \"freeze\"", "kind = \"stuck\"");
+        let e = RawScenario::parse(&bad).unwrap_err().to_string();
+        assert!(e.contains("stuck"), "{e}");
+    }
 
     #[test]
     fn the_issues_example_is_valid() {

@@ -1,13 +1,32 @@
 //! The simulated servo drive and force sensor as a bus endpoint: the
 //! [`World`] of the simulator behind the frame layouts of the wire layer.
-//! Each measurement goes out as frames (force first, the encoder last, so
-//! that a daemon triggered by the encoder has both); each torque command
-//! received advances the plant one control period, as in `tbac sim`.
+//!
+//! The core is sans-IO: [`Servo::receive`] takes a torque-command frame,
+//! [`Servo::advance`] moves the plant one control period with the command
+//! the drive holds, [`Servo::measurement`] gives the frames the sensors
+//! send. Two loops put it on a [`Bus`]: lock-step (one period per command,
+//! deterministic whatever the timing) and real time (its own clock at the
+//! period, whatever the commands).
+//!
+//! Like a real drive it checks each command's counter (a repeat is not a
+//! command), clamps to its own torque limit (in the [`World`]) and has a
+//! watchdog: armed by the first valid command, it zeroes the torque once
+//! no valid command has come for `drive.watchdog_s`, and reports that in
+//! bit 0 of the encoder frame's status ([`WATCHDOG`]) until commands come
+//! again. The force sensor obeys the scenario's `sensor_fault` events:
+//! drift and saturation are values (the [`World`] measures them), freeze
+//! repeats the last force frame, counter included, and silence sends none.
 
 use super::{Scenario, World, WorldError};
-use crate::bus::{Bus, BusError, Event};
-use crate::wire::{EncoderSample, ForceSample, Frame, Layouts, TorqueCommand, WireError};
-use std::time::Duration;
+use crate::bus::{Bus, BusError, ErrorKind, Event};
+use crate::wire::{EncoderSample, ForceSample, Frame, Layouts, Sequence, TorqueCommand, WireError};
+use std::time::{Duration, Instant};
+
+/// Drive status bit: the watchdog zeroed the torque.
+pub const WATCHDOG: u64 = 0x1;
+
+/// Force-sensor status bit: saturated (what the daemon's monitor reads).
+pub const SATURATED: u64 = 0x1;
 
 /// The servo and sensor.
 #[derive(Clone, Debug)]
@@ -15,6 +34,19 @@ pub struct Servo {
     world: World,
     layouts: Layouts,
     counter: u64,
+    commands: Sequence,
+    /// Valid commands received.
+    received: u64,
+    /// The torque the drive holds [Nm]: the last valid command's, or 0
+    /// when disabled.
+    held_nm: f64,
+    /// Periods advanced since the last valid command; `None` until the
+    /// first arms the watchdog.
+    idle_periods: Option<u64>,
+    /// The watchdog's limit in periods; `None` without a watchdog.
+    watchdog_periods: Option<u64>,
+    /// The last force frames sent, which a frozen sensor repeats.
+    last_force: [Option<Frame>; 2],
 }
 
 /// Why serving stopped.
@@ -34,10 +66,21 @@ pub enum ServeError {
 impl Servo {
     /// The servo on `scenario` at period `period_s` [s], speaking `layouts`.
     pub fn new(scenario: &Scenario, period_s: f64, layouts: Layouts) -> Result<Servo, WorldError> {
+        let watchdog_periods = scenario
+            .get()
+            .drive
+            .watchdog_s
+            .map(|w| ((w / period_s).round() as u64).max(1));
         Ok(Servo {
             world: World::new(scenario, period_s)?,
             layouts,
             counter: 0,
+            commands: Sequence::default(),
+            received: 0,
+            held_nm: 0.0,
+            idle_periods: None,
+            watchdog_periods,
+            last_force: [None, None],
         })
     }
 
@@ -46,48 +89,93 @@ impl Servo {
         &self.world
     }
 
-    /// The current measurement as frames: force A, force B (split samples),
-    /// encoder.
+    /// Valid torque commands received so far.
+    pub fn received(&self) -> u64 {
+        self.received
+    }
+
+    /// The torque the drive holds now [Nm], before its watchdog and clamp.
+    pub fn held_nm(&self) -> f64 {
+        self.held_nm
+    }
+
+    /// The drive's status bits ([`WATCHDOG`]).
+    pub fn status(&self) -> u64 {
+        if self.tripped() { WATCHDOG } else { 0 }
+    }
+
+    fn tripped(&self) -> bool {
+        matches!((self.idle_periods, self.watchdog_periods), (Some(i), Some(w)) if i >= w)
+    }
+
+    /// The current measurement as frames: force A, force B (split
+    /// samples), encoder; the force frames as the sensor's faults have it.
     pub fn measurement(&mut self) -> Result<[Option<Frame>; 3], WireError> {
+        let t = self.world.time_s();
         let m = self.world.measure();
+        let faults = self.world.scenario().sensor_faults(t);
         self.counter = self.counter.wrapping_add(1);
-        let (fa, fb) = self.layouts.force.encode(&ForceSample {
-            force_nm: m.f,
-            status: 0,
-            counter: Some(self.counter),
-        })?;
+        let force = if faults.silent {
+            [None, None]
+        } else if faults.frozen && self.last_force[0].is_some() {
+            self.last_force
+        } else {
+            let (fa, fb) = self.layouts.force.encode(&ForceSample {
+                force_nm: m.f,
+                status: if m.f_saturated { SATURATED } else { 0 },
+                counter: Some(self.counter),
+            })?;
+            self.last_force = [Some(fa), fb];
+            self.last_force
+        };
         let enc = self.layouts.encoder.encode(&EncoderSample {
             position_rad: m.q_s,
             velocity_rad_s: Some(0.0),
-            status: 0,
+            status: self.status(),
             counter: Some(self.counter),
         })?;
-        Ok([Some(fa), fb, Some(enc)])
+        Ok([force[0], force[1], Some(enc)])
     }
 
-    /// Applies a torque-command frame (zero torque unless enabled) and
-    /// advances one period; `None` if the frame is not a torque command.
-    pub fn apply(&mut self, frame: &Frame) -> Option<Result<TorqueCommand, WireError>> {
+    /// Takes a frame: `None` if it is not a torque command, else the
+    /// command or why it is not valid (undecodable, or a counter that does
+    /// not advance). A valid command is held (zero torque unless enabled)
+    /// and feeds the watchdog.
+    pub fn receive(&mut self, frame: &Frame) -> Option<Result<TorqueCommand, WireError>> {
         if frame.id != self.layouts.torque.msg.id {
             return None;
         }
-        let c = self.layouts.torque.decode(frame);
-        if let Ok(cmd) = &c {
-            self.world
-                .advance(if cmd.enable { cmd.torque_nm } else { 0.0 });
+        let layout = &self.layouts.torque;
+        let bits = layout.counter.map_or(8, |c| c.length);
+        let checked = layout.decode(frame).and_then(|cmd| {
+            self.commands.accept(frame.id, cmd.counter, bits)?;
+            Ok(cmd)
+        });
+        if let Ok(cmd) = &checked {
+            self.held_nm = if cmd.enable { cmd.torque_nm } else { 0.0 };
+            self.received += 1;
+            self.idle_periods = Some(0);
         }
-        Some(c)
+        Some(checked)
+    }
+
+    /// Advances the plant one period with the torque held, zero once the
+    /// watchdog has tripped.
+    pub fn advance(&mut self) {
+        let tau = if self.tripped() { 0.0 } else { self.held_nm };
+        self.world.advance(tau);
+        self.idle_periods = self.idle_periods.map(|i| i.saturating_add(1));
     }
 
     /// Lock-step: sends each measurement and waits (at most `timeout`) for
     /// the torque command that advances the plant, for the scenario's
-    /// whole duration; `each` sees every command and the world after it.
-    /// Returns the commands applied.
+    /// whole duration; `each` sees the servo after every period. Returns
+    /// the periods simulated.
     pub fn serve_lockstep(
         &mut self,
         bus: &mut impl Bus,
         timeout: Duration,
-        mut each: impl FnMut(&TorqueCommand, &World),
+        mut each: impl FnMut(&Servo),
     ) -> Result<u64, ServeError> {
         let steps = self.world.steps();
         let mut applied = 0;
@@ -99,8 +187,7 @@ impl Servo {
                 match bus.recv(timeout)? {
                     // A refused or foreign frame: the drive ignores it.
                     Some(Event::Frame(f)) => {
-                        if let Some(Ok(cmd)) = self.apply(&f) {
-                            each(&cmd, &self.world);
+                        if let Some(Ok(_)) = self.receive(&f) {
                             break;
                         }
                     }
@@ -108,8 +195,154 @@ impl Servo {
                     None => return Err(ServeError::Silent(timeout, applied)),
                 }
             }
+            self.advance();
+            each(self);
             applied += 1;
         }
         Ok(applied)
+    }
+
+    /// Real time: the plant advances at its own clock, one period every
+    /// `period` of wall time from the start, holding whatever command came
+    /// last; after each advance the measurement goes out. A late wake-up
+    /// advances every period it missed and sends only the latest
+    /// measurement, as a sensor sampling behind schedule would. Runs for
+    /// the scenario's duration; `each` sees the servo after every period.
+    /// Sends the bus has no room for are dropped. Returns the periods
+    /// simulated.
+    pub fn serve_realtime(
+        &mut self,
+        bus: &mut impl Bus,
+        mut each: impl FnMut(&Servo),
+    ) -> Result<u64, ServeError> {
+        let steps = self.world.steps();
+        let period = Duration::from_secs_f64(self.world.period_s());
+        let start = Instant::now();
+        let mut applied = 0u64;
+        self.send_measurement(bus)?;
+        while applied < steps {
+            let next =
+                start + period.saturating_mul(u32::try_from(applied + 1).unwrap_or(u32::MAX));
+            loop {
+                let left = next.saturating_duration_since(Instant::now());
+                if left.is_zero() {
+                    break;
+                }
+                if let Some(Event::Frame(f)) = bus.recv(left)? {
+                    // An invalid command is ignored; the watchdog sees
+                    // only valid ones.
+                    let _ = self.receive(&f);
+                }
+            }
+            let due = (start.elapsed().as_secs_f64() / self.world.period_s()).floor() as u64;
+            while applied < due.min(steps) {
+                self.advance();
+                each(self);
+                applied += 1;
+            }
+            self.send_measurement(bus)?;
+        }
+        Ok(applied)
+    }
+
+    fn send_measurement(&mut self, bus: &mut impl Bus) -> Result<(), ServeError> {
+        for f in self.measurement()?.into_iter().flatten() {
+            match bus.send(&f) {
+                Err(e) if e.kind() == ErrorKind::Fatal => return Err(e.into()),
+                _ => {}
+            }
+        }
+        Ok(())
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::sim::RawScenario;
+
+    fn servo(extra: &str) -> Servo {
+        let text = format!(
+            "duration_s = 1.0\n[plant]\ninertia = 1.0\ndamping = 0.0\n[drive]\nwatchdog_s = 0.005\n{extra}"
+        );
+        let sc = RawScenario::parse(&text).unwrap().validate().unwrap();
+        Servo::new(&sc, 0.001, Layouts::default_fd()).unwrap()
+    }
+
+    fn command(s: &Servo, torque_nm: f64, counter: u64) -> Frame {
+        s.layouts
+            .torque
+            .encode(&TorqueCommand {
+                torque_nm,
+                enable: true,
+                counter,
+            })
+            .unwrap()
+    }
+
+    fn encoder_status(s: &mut Servo) -> u64 {
+        let [.., enc] = s.measurement().unwrap();
+        s.layouts.encoder.decode(&enc.unwrap()).unwrap().status
+    }
+
+    #[test]
+    fn the_watchdog_arms_on_the_first_command_and_zeroes_the_torque() {
+        let mut s = servo("");
+        // Not armed: no command yet is not a trip.
+        for _ in 0..20 {
+            s.advance();
+        }
+        assert_eq!(encoder_status(&mut s), 0);
+        let f = command(&s, 2.0, 1);
+        assert!(matches!(s.receive(&f), Some(Ok(_))));
+        for k in 1..=5 {
+            s.advance();
+            assert_eq!(s.world().truth().tau_applied, 2.0, "period {k}");
+        }
+        // 5 ms without a valid command: tripped. A repeated counter is
+        // not a command.
+        assert!(matches!(
+            s.receive(&f),
+            Some(Err(WireError::Repeated { .. }))
+        ));
+        assert_eq!(encoder_status(&mut s), WATCHDOG);
+        s.advance();
+        assert_eq!(s.world().truth().tau_applied, 0.0);
+        // Commands again: the torque and a clear status.
+        assert!(matches!(s.receive(&command(&s, 1.0, 2)), Some(Ok(_))));
+        assert_eq!(encoder_status(&mut s), 0);
+        s.advance();
+        assert_eq!(s.world().truth().tau_applied, 1.0);
+        assert_eq!(s.received(), 2);
+    }
+
+    #[test]
+    fn a_frozen_sensor_repeats_its_frame_and_a_silent_one_sends_none() {
+        let mut s = servo(
+            "[[sensor_fault]]\nkind = \"freeze\"\nstart_s = 0.002\nend_s = 0.004\n\
+             [[sensor_fault]]\nkind = \"silent\"\nstart_s = 0.004\nend_s = 0.005\n\
+             [[sensor_fault]]\nkind = \"saturate\"\nstart_s = 0.005\nend_s = 0.006\nvalue = 60.0\n",
+        );
+        let mut frames = Vec::new();
+        for _ in 0..6 {
+            frames.push(s.measurement().unwrap());
+            s.advance();
+        }
+        let force = |k: usize| frames[k][0];
+        assert_ne!(force(0), force(1));
+        assert_eq!(force(1), force(2));
+        assert_eq!(force(2), force(3));
+        assert_eq!(force(4), None);
+        let sat = crate::wire::ForceAssembler::default()
+            .feed(&s.layouts.force, &force(5).unwrap())
+            .unwrap()
+            .unwrap();
+        assert_eq!((sat.force_nm, sat.status), (60.0, SATURATED));
+        // The encoder goes on with fresh counters throughout.
+        let counters: Vec<_> = frames
+            .iter()
+            .map(|f| s.layouts.encoder.decode(&f[2].unwrap()).unwrap().counter)
+            .collect();
+        assert_eq!(counters, (1..=6).map(Some).collect::<Vec<_>>());
     }
 }

@@ -22,6 +22,8 @@ pub struct Measurement {
     pub q_s: f64,
     /// Force-sensor reading f [Nm].
     pub f: f64,
+    /// Whether the force sensor reports saturation (a `saturate` fault).
+    pub f_saturated: bool,
     /// Force command f_d [Nm].
     pub f_d: f64,
 }
@@ -116,24 +118,42 @@ impl World {
         self.k as f64 * self.period_s
     }
 
+    /// The control period T [s].
+    pub fn period_s(&self) -> f64 {
+        self.period_s
+    }
+
+    /// The scenario being simulated.
+    pub fn scenario(&self) -> &RawScenario {
+        &self.sc
+    }
+
     /// Sub-steps per control period.
     pub fn substeps(&self) -> u32 {
         self.substeps
     }
 
-    /// The sensors' readings and the force command at t = kT.
+    /// The sensors' readings and the force command at t = kT, with the
+    /// scenario's drift and saturation faults; freezing and silence are
+    /// matters of frames, for the servo.
     pub fn measure(&mut self) -> Measurement {
         let t = self.time_s();
         let sensor = &self.sc.sensor;
+        let faults = self.sc.sensor_faults(t);
         let noise = self.noise.map_or(0.0, |n| n.sample(&mut self.rng));
         let f_true = total(&self.sc.sensor_force, t) + self.contact(self.q_l, self.v_l);
         let q_s = match self.sc.encoder.counts_per_rad {
             Some(cpr) => (self.q_m * cpr).round() / cpr,
             None => self.q_m,
         };
+        let f = quantise(
+            f_true + sensor.bias + noise + faults.drift_nm,
+            sensor.resolution,
+        );
         Measurement {
             q_s,
-            f: quantise(f_true + sensor.bias + noise, sensor.resolution),
+            f: faults.saturated_at.unwrap_or(f),
+            f_saturated: faults.saturated_at.is_some(),
             f_d: total(&self.sc.force_command, t),
         }
     }
@@ -380,6 +400,26 @@ mod tests {
             b.advance(0.1);
         }
         assert!((sum / 2000.0 - 0.5).abs() < 0.01, "{}", sum / 2000.0);
+    }
+
+    #[test]
+    fn the_sensor_drifts_and_saturates_on_cue() {
+        let text = format!(
+            "{FREE}[[sensor_force]]\nstart_s = 0.0\nend_s = 1.0\nvalue = 1.0\n\
+             [[sensor_fault]]\nkind = \"drift\"\nstart_s = 0.1\nend_s = 0.5\nvalue = 2.0\n\
+             [[sensor_fault]]\nkind = \"saturate\"\nstart_s = 0.6\nend_s = 0.7\nvalue = -50.0\n"
+        );
+        let mut w = world(&text);
+        let mut at = |k: u64| {
+            while w.time_s() < k as f64 * 1e-3 - 1e-9 {
+                w.advance(0.0);
+            }
+            w.measure()
+        };
+        assert_eq!((at(50).f, at(50).f_saturated), (1.0, false));
+        assert!((at(350).f - 1.5).abs() < 1e-12);
+        assert_eq!((at(650).f, at(650).f_saturated), (-50.0, true));
+        assert_eq!((at(750).f, at(750).f_saturated), (1.0, false));
     }
 
     #[test]

@@ -60,7 +60,7 @@ pub fn demo(
             })
             .map(|_| rows)
         });
-        let served = s.spawn(move || servo.serve_lockstep(&mut servo_bus, PATIENCE, |_, _| {}));
+        let served = s.spawn(move || servo.serve_lockstep(&mut servo_bus, PATIENCE, |_| {}));
         let mut l = BusLoop::new(daemon_bus, vec![JointLoop::new(joint, period)], &queue);
         let run = l.run(&control, PATIENCE, Some(steps));
         let latency = Timing::summary(&l.timing.latency_ns);
