@@ -1,8 +1,14 @@
-//! Hardware-in-the-loop: `tbacd` and `tbac-sim` as two processes on vcan0.
+//! Hardware-in-the-loop: `tbacd` and `tbac-sim` as two processes on vcan0,
+//! with the test as a third party on the bus: it watches, injects bad
+//! frames, floods, and signals the daemon.
 //!
 //! These need a vcan interface, so they are ignored by a plain `cargo
 //! test`; `tests/hil/run.sh cargo test --test hil -- --ignored` runs them
 //! where vcan exists, in a VM where it does not (`.ci/run` does that).
+//! Nothing here depends on the wall clock being fast: closed-loop checks
+//! run in lock-step, bounds are counted in cycles, and the staleness
+//! limits are wide enough for a VM without KVM, where a round trip over
+//! vcan can take tens of milliseconds.
 
 // Helpers outside #[test] functions unwrap and panic too: that fails the test.
 #![allow(clippy::unwrap_used, clippy::panic)]
@@ -11,18 +17,22 @@ use nix::sys::signal::{Signal, kill};
 use nix::unistd::Pid;
 use std::path::{Path, PathBuf};
 use std::process::{Child, Command, Stdio};
+use std::sync::atomic::{AtomicBool, Ordering};
 use std::time::{Duration, Instant};
 use tbac::bus::{Bus, Event, SocketCan};
-use tbac::config::{load_daemon, load_scenario};
+use tbac::config::{DaemonConfig, load_daemon, load_scenario};
 use tbac::control::Variant;
+use tbac::sim::servo::WATCHDOG;
 use tbac::sim::simulate;
+use tbac::wire::{DaemonState, Frame, FrameId, Layouts};
 
 const ROOT: &str = env!("CARGO_MANIFEST_DIR");
+const TBACD: &str = env!("CARGO_BIN_EXE_tbacd");
+const TBAC_SIM: &str = env!("CARGO_BIN_EXE_tbac-sim");
 
-/// config/vcan.toml for `variant`, its telemetry (every cycle) to `dir`,
-/// with staleness limits generous enough for a VM without KVM, where a
-/// round trip over vcan can take tens of milliseconds.
-fn config(dir: &Path, variant: Variant, trigger: &str) -> PathBuf {
+/// config/vcan.toml for `variant` and `trigger`, its telemetry (every
+/// cycle) to `dir`, the staleness limits widened to `stale` cycles.
+fn config(dir: &Path, variant: Variant, trigger: &str, stale: [u32; 2]) -> PathBuf {
     let text = std::fs::read_to_string(Path::new(ROOT).join("config/vcan.toml")).unwrap();
     let telemetry = dir.join("telemetry.csv");
     let text = text
@@ -37,8 +47,16 @@ fn config(dir: &Path, variant: Variant, trigger: &str) -> PathBuf {
             1,
         )
         .replacen("decimation = 10 ", "decimation = 1 ", 1)
-        .replacen("encoder_stale_cycles = 3", "encoder_stale_cycles = 2000", 1)
-        .replacen("force_stale_cycles = 3", "force_stale_cycles = 2000", 1)
+        .replacen(
+            "encoder_stale_cycles = 3",
+            &format!("encoder_stale_cycles = {}", stale[0]),
+            1,
+        )
+        .replacen(
+            "force_stale_cycles = 3",
+            &format!("force_stale_cycles = {}", stale[1]),
+            1,
+        )
         .replacen("deadline_misses_max = 3", "deadline_misses_max = 100000", 1)
         .replacen("trigger = \"frame\"", &format!("trigger = {trigger:?}"), 1)
         .replacen(
@@ -51,44 +69,137 @@ fn config(dir: &Path, variant: Variant, trigger: &str) -> PathBuf {
     path
 }
 
+/// Staleness limits for closed-loop runs: faults are not what they test.
+const WIDE: [u32; 2] = [2000, 2000];
+
+fn scenario(name: &str) -> PathBuf {
+    Path::new(ROOT).join(format!("config/scenarios/{name}.toml"))
+}
+
+/// A joint held against a steady push on the link (τ ≈ 3 Nm once still), with
+/// `extra` TOML appended (drive, sensor faults).
+fn holding(dir: &Path, duration_s: f64, extra: &str) -> PathBuf {
+    let path = dir.join("scenario.toml");
+    std::fs::write(
+        &path,
+        format!(
+            "duration_s = {duration_s}\n[plant]\ninertia = 3.2\ndamping = 2.0\ncoulomb_friction = 1.0\n\
+             [[link_force]]\nstart_s = 0.0\nend_s = {duration_s}\nvalue = -3.0\nrise_s = 0.1\n{extra}"
+        ),
+    )
+    .unwrap();
+    path
+}
+
 fn spawn(bin: &str, args: &[&str], log: &Path) -> Child {
     Command::new(bin)
         .args(args)
         .stdout(Stdio::null())
         .stderr(std::fs::File::create(log).unwrap())
         .spawn()
-        .unwrap()
+        .unwrap_or_else(|e| panic!("cannot start {bin}: {e}"))
 }
 
-/// Waits for `path` to appear (the daemon creates its telemetry file once
-/// its socket is open).
-fn wait_for(path: &Path) {
+/// The daemon on `cfg`, once its socket is open (it creates its telemetry
+/// file then).
+fn tbacd(dir: &Path, cfg: &Path) -> Child {
+    let child = spawn(
+        TBACD,
+        &["--config", cfg.to_str().unwrap()],
+        &dir.join("tbacd.log"),
+    );
     let t0 = Instant::now();
-    while !path.exists() {
+    while !dir.join("telemetry.csv").exists() {
         assert!(
             t0.elapsed() < Duration::from_secs(30),
-            "{} never appeared",
-            path.display()
+            "tbacd never opened its telemetry: {}",
+            log(dir, "tbacd")
         );
         std::thread::sleep(Duration::from_millis(20));
     }
     std::thread::sleep(Duration::from_millis(200));
+    child
 }
 
-/// SIGTERM, and the exit status within `limit`.
-fn terminate(mut child: Child, limit: Duration) -> std::process::ExitStatus {
-    kill(Pid::from_raw(child.id() as i32), Signal::SIGTERM).unwrap();
+/// `tbac-sim` in `mode` on `scen`, recording its CSV to `dir`/sim.csv.
+fn tbac_sim(dir: &Path, cfg: &Path, scen: &Path, mode: &str) -> Child {
+    let csv = dir.join("sim.csv");
+    spawn(
+        TBAC_SIM,
+        &[
+            "--config",
+            cfg.to_str().unwrap(),
+            "--scenario",
+            scen.to_str().unwrap(),
+            "--mode",
+            mode,
+            "--timeout-s",
+            "20",
+            "--csv",
+            csv.to_str().unwrap(),
+        ],
+        &dir.join("sim.log"),
+    )
+}
+
+fn log(dir: &Path, name: &str) -> String {
+    std::fs::read_to_string(dir.join(format!("{name}.log"))).unwrap_or_default()
+}
+
+/// Waits for `child` to exit within `limit`.
+fn wait(mut child: Child, limit: Duration, what: &str) -> std::process::ExitStatus {
     let t0 = Instant::now();
     loop {
         if let Some(status) = child.try_wait().unwrap() {
             return status;
         }
-        assert!(
-            t0.elapsed() < limit,
-            "tbacd still running {limit:?} after SIGTERM"
-        );
+        if t0.elapsed() > limit {
+            let _ = child.kill();
+            panic!("{what} still running after {limit:?}");
+        }
         std::thread::sleep(Duration::from_millis(10));
     }
+}
+
+fn signal(child: &Child, sig: Signal) {
+    kill(Pid::from_raw(child.id() as i32), sig).unwrap();
+}
+
+/// SIGTERM, and a clean exit within 3 s.
+fn terminate(child: Child, dir: &Path) {
+    signal(&child, Signal::SIGTERM);
+    let status = wait(child, Duration::from_secs(3), "tbacd after SIGTERM");
+    assert!(status.success(), "tbacd: {status:?}: {}", log(dir, "tbacd"));
+}
+
+/// Waits for `text` in the daemon's log.
+fn await_log(dir: &Path, text: &str) {
+    let t0 = Instant::now();
+    while !log(dir, "tbacd").contains(text) {
+        assert!(
+            t0.elapsed() < Duration::from_secs(60),
+            "tbacd never said {text:?}: {}; tbac-sim: {}",
+            log(dir, "tbacd"),
+            log(dir, "sim")
+        );
+        std::thread::sleep(Duration::from_millis(20));
+    }
+}
+
+/// A counter of the daemon's final statistics (`name: N` in its log).
+fn stat(dir: &Path, name: &str) -> u64 {
+    let text = log(dir, "tbacd");
+    let stats = text
+        .split_once("stopped: ")
+        .unwrap_or_else(|| panic!("no final statistics: {text}"))
+        .1;
+    let after = stats.split_once(&format!("{name}: ")).unwrap().1;
+    after
+        .split(|c: char| !c.is_ascii_digit())
+        .next()
+        .unwrap()
+        .parse()
+        .unwrap()
 }
 
 /// The telemetry rows from the first cycle in state running: (qs, qx, tau, f).
@@ -101,130 +212,422 @@ fn telemetry(dir: &Path) -> Vec<[f64; 4]> {
                 .map(|x| x.parse::<f64>().unwrap())
                 .collect::<Vec<_>>()
         })
-        .skip_while(|v| v[8] != 1.0)
+        .skip_while(|v| v[8] != f64::from(DaemonState::Running as u8))
         .map(|v| [v[1], v[2], v[3], v[4]])
         .collect()
+}
+
+/// The daemon's telemetry equals the offline `tbac sim` run of the same
+/// scenario and configuration, cycle by cycle, to 1e-9.
+fn assert_offline_equal(dir: &Path, cfg: &DaemonConfig, scen: &Path, what: &str) {
+    let offline = simulate(&cfg.joints[0].gains, &load_scenario(scen).unwrap()).unwrap();
+    let rows = telemetry(dir);
+    assert!(
+        rows.len() >= offline.len(),
+        "{what}: {} rows for {} steps: {}",
+        rows.len(),
+        offline.len(),
+        log(dir, "tbacd")
+    );
+    for (k, (r, s)) in rows.iter().zip(&offline).enumerate() {
+        let want = [s.measured.q_s, s.q_x, s.tau, s.measured.f];
+        for (got, want) in r.iter().zip(want) {
+            assert!(
+                (got - want).abs() <= 1e-9 * (1.0 + want.abs()),
+                "{what} cycle {k}: {r:?} vs {want:?}"
+            );
+        }
+    }
+}
+
+/// A socket of the test's own on vcan0, receiving `ids`.
+fn socket(ids: &[FrameId]) -> SocketCan {
+    SocketCan::open("vcan0", true, ids)
+        .unwrap_or_else(|e| panic!("vcan0 (run under tests/hil/run.sh): {e}"))
+}
+
+/// Every frame of `ids` until `quiet` passes without one.
+fn drain(bus: &mut SocketCan, quiet: Duration) -> Vec<Frame> {
+    let mut out = Vec::new();
+    while let Ok(Some(ev)) = bus.recv(quiet) {
+        if let Event::Frame(f) = ev {
+            out.push(f);
+        }
+    }
+    out
+}
+
+/// `candump -L vcan0` into `dir`/candump.log while the run lasts.
+fn candump(dir: &Path) -> Child {
+    // A big receive buffer, so that a busy VM loses nothing; -d reports
+    // losses if any.
+    let child = Command::new("candump")
+        .args(["-L", "-d", "-r", "67108864", "vcan0"])
+        .stdout(std::fs::File::create(dir.join("candump.log")).unwrap())
+        .stderr(Stdio::null())
+        .spawn()
+        .unwrap_or_else(|e| panic!("candump (Debian: can-utils) is needed: {e}"));
+    std::thread::sleep(Duration::from_millis(200));
+    child
+}
+
+/// One lock-step run of `scen` with `variant`, `during` running beside it
+/// on the bus until the simulator is done; checks the run against the
+/// offline simulation, every torque on the bus against the hard limits
+/// and the last one (after SIGTERM) for zero. Returns the directory.
+fn lockstep(
+    scen: &Path,
+    variant: Variant,
+    capture: bool,
+    during: impl FnOnce(&AtomicBool) + Send,
+) -> tempfile::TempDir {
+    let dir = tempfile::tempdir().unwrap();
+    let d = dir.path();
+    let cfg_path = config(d, variant, "frame", WIDE);
+    let cfg = load_daemon(&cfg_path).unwrap();
+    let layout = cfg.joints[0].layouts.torque;
+    let dump = capture.then(|| candump(d));
+    let mut sniffer = socket(&[layout.msg.id]);
+    let daemon = tbacd(d, &cfg_path);
+    let (done, over) = (AtomicBool::new(false), AtomicBool::new(false));
+    let torques: Vec<f64> = std::thread::scope(|s| {
+        // Read as the run goes: a socket left unread drops what overflows.
+        let watched = s.spawn(|| {
+            let mut frames = Vec::new();
+            while !over.load(Ordering::Acquire) {
+                frames.extend(drain(&mut sniffer, Duration::from_millis(50)));
+            }
+            frames.extend(drain(&mut sniffer, Duration::from_millis(300)));
+            frames
+        });
+        s.spawn(|| during(&done));
+        let sim = tbac_sim(d, &cfg_path, scen, "lockstep");
+        let status = wait(sim, Duration::from_secs(300), "tbac-sim");
+        // What `during` sent must reach the daemon before it stops.
+        std::thread::sleep(Duration::from_millis(200));
+        done.store(true, Ordering::Release);
+        assert!(status.success(), "tbac-sim: {}", log(d, "sim"));
+        terminate(daemon, d);
+        over.store(true, Ordering::Release);
+        let frames = watched.join().unwrap();
+        frames
+            .iter()
+            .map(|f| layout.decode(f).unwrap().torque_nm)
+            .collect()
+    });
+    let what = format!("{} {variant}", scen.display());
+    assert_offline_equal(d, &cfg, scen, &what);
+    let limit = cfg.joints[0].safety.torque_max;
+    assert!(torques.iter().all(|t| t.abs() <= limit), "{what}");
+    assert!(
+        torques.iter().any(|t| t.abs() > 0.1),
+        "{what}: the torque frames were seen"
+    );
+    assert_eq!(
+        torques.last(),
+        Some(&0.0),
+        "{what}: zero torque after SIGTERM"
+    );
+    if let Some(mut dump) = dump {
+        signal(&dump, Signal::SIGINT);
+        let _ = dump.wait();
+    }
+    dir
 }
 
 #[test]
 #[ignore = "needs vcan0: tests/hil/run.sh cargo test --test hil -- --ignored"]
 fn lockstep_runs_over_vcan_equal_the_offline_simulation() {
-    let tbacd = env!("CARGO_BIN_EXE_tbacd");
-    let sim = env!("CARGO_BIN_EXE_tbac-sim");
-    for exp in [1, 3] {
+    for exp in ["exp1", "exp3"] {
         for v in [Variant::CO, Variant::CP, Variant::CPB, Variant::CPABC] {
-            let dir = tempfile::tempdir().unwrap();
-            let cfg = config(dir.path(), v, "frame");
-            let scenario = Path::new(ROOT).join(format!("config/scenarios/exp{exp}.toml"));
-            let daemon_cfg = load_daemon(&cfg).unwrap();
-            let offline = simulate(
-                &daemon_cfg.joints[0].gains,
-                &load_scenario(&scenario).unwrap(),
-            )
-            .unwrap();
-
-            // A third socket watches the torque commands on the bus.
-            let torque_id = daemon_cfg.joints[0].layouts.torque.msg.id;
-            let layout = daemon_cfg.joints[0].layouts.torque;
-            let mut sniffer = SocketCan::open("vcan0", true, &[torque_id]).unwrap();
-
-            let daemon = spawn(
-                tbacd,
-                &["--config", cfg.to_str().unwrap()],
-                &dir.path().join("tbacd.log"),
-            );
-            wait_for(&dir.path().join("telemetry.csv"));
-            let status = Command::new(sim)
-                .args([
-                    "--config",
-                    cfg.to_str().unwrap(),
-                    "--scenario",
-                    scenario.to_str().unwrap(),
-                ])
-                .args(["--timeout-s", "20"])
-                .status()
-                .unwrap();
-            assert!(status.success(), "tbac-sim failed: exp{exp} {v}");
-            let status = terminate(daemon, Duration::from_secs(3));
-            let log = std::fs::read_to_string(dir.path().join("tbacd.log")).unwrap();
-            assert!(status.success(), "tbacd exit {status:?}: {log}");
-
-            let rows = telemetry(dir.path());
-            assert!(
-                rows.len() >= offline.len(),
-                "exp{exp} {v}: {} rows: {log}",
-                rows.len()
-            );
-            for (k, (r, s)) in rows.iter().zip(&offline).enumerate() {
-                let want = [s.measured.q_s, s.q_x, s.tau, s.measured.f];
-                for (got, want) in r.iter().zip(want) {
-                    assert!(
-                        (got - want).abs() <= 1e-9 * (1.0 + want.abs()),
-                        "exp{exp} {v} cycle {k}: {r:?} vs {want:?}"
-                    );
-                }
+            let capture = exp == "exp1" && v == Variant::CPABC;
+            let dir = lockstep(&scenario(exp), v, capture, |_| {});
+            if capture {
+                // The bus, decoded by cantools with the shipped DBC, is
+                // what the daemon recorded.
+                let d = dir.path();
+                let out = Command::new("python3")
+                    .arg(Path::new(ROOT).join("tests/hil/candump_vs_telemetry.py"))
+                    .arg(d.join("candump.log"))
+                    .arg(d.join("telemetry.csv"))
+                    .output()
+                    .unwrap_or_else(|e| panic!("python3 (with cantools) is needed: {e}"));
+                let text = String::from_utf8_lossy(&out.stdout);
+                eprintln!("candump vs telemetry: {text}");
+                assert!(
+                    out.status.success(),
+                    "{text}{}",
+                    String::from_utf8_lossy(&out.stderr)
+                );
             }
-            // Every torque on the bus was within the hard limits, and the
-            // last one, after SIGTERM, was zero.
-            let mut last = None;
-            while let Ok(Some(Event::Frame(f))) = sniffer.recv(Duration::from_millis(100)) {
-                let c = layout.decode(&f).unwrap();
-                assert!(c.torque_nm.abs() <= daemon_cfg.joints[0].safety.torque_max);
-                last = Some(c.torque_nm);
-            }
-            assert_eq!(last, Some(0.0), "exp{exp} {v}: zero torque after SIGTERM");
         }
     }
 }
 
 #[test]
 #[ignore = "needs vcan0: tests/hil/run.sh cargo test --test hil -- --ignored"]
+fn garbage_short_and_replayed_frames_are_counted_and_never_acted_on() {
+    let layouts = Layouts::default_fd();
+    let ids = [layouts.encoder.msg.id, layouts.force.a.msg.id];
+    let (mut replayed, mut short, mut garbage) = (0u64, 0u64, 0u64);
+    let dir = lockstep(&scenario("exp3"), Variant::CPABC, false, |done| {
+        // For every sample the simulator sends: the same frame again, its
+        // first 8 bytes, and 16 bytes of 0xFF (NaN values).
+        let mut bus = socket(&ids);
+        while !done.load(Ordering::Acquire) {
+            let Ok(Some(Event::Frame(f))) = bus.recv(Duration::from_millis(20)) else {
+                continue;
+            };
+            let bad = [
+                f,
+                Frame::new(f.id, &f.payload()[..8]).unwrap(),
+                Frame::new(f.id, &[0xFF; 16]).unwrap(),
+            ];
+            for (frame, n) in bad.iter().zip([&mut replayed, &mut short, &mut garbage]) {
+                while bus.send(frame).is_err() {
+                    std::thread::yield_now();
+                }
+                *n += 1;
+            }
+        }
+    });
+    let d = dir.path();
+    eprintln!("injected {replayed} replayed, {short} short, {garbage} garbage frames");
+    assert!(replayed > 10_000, "{replayed}");
+    assert_eq!(stat(d, "counter"), replayed, "{}", log(d, "tbacd"));
+    assert_eq!(stat(d, "length"), short);
+    assert_eq!(stat(d, "value"), garbage);
+    assert_eq!(stat(d, "lost"), 0);
+}
+
+#[test]
+#[ignore = "needs vcan0: tests/hil/run.sh cargo test --test hil -- --ignored"]
+fn a_flood_of_foreign_ids_leaves_the_loop_alone() {
+    let mut flooded = 0u64;
+    let dir = lockstep(&scenario("exp3"), Variant::CPABC, false, |done| {
+        // Every other id the default layout leaves free, as fast as the
+        // bus takes them.
+        let mut bus = socket(&[]);
+        let mut id = 0x200;
+        while !done.load(Ordering::Acquire) {
+            let f = Frame::new(FrameId::standard(id), &flooded.to_le_bytes()).unwrap();
+            if bus.send(&f).is_ok() {
+                flooded += 1;
+                id = if id >= 0x7FF { 0x200 } else { id + 1 };
+            } else {
+                std::thread::yield_now();
+            }
+        }
+    });
+    let d = dir.path();
+    eprintln!("flooded {flooded} frames; tbacd: {}", log(d, "tbacd"));
+    assert!(flooded > 10_000, "{flooded}");
+    // The kernel's filters kept them out of the loop altogether.
+    assert_eq!(stat(d, "foreign_frames"), 0);
+}
+
+#[test]
+#[ignore = "needs vcan0: tests/hil/run.sh cargo test --test hil -- --ignored"]
+fn a_silent_sensor_faults_within_the_staleness_bound_and_stays_latched() {
+    const STALE: u32 = 100;
+    let dir = tempfile::tempdir().unwrap();
+    let d = dir.path();
+    let cfg_path = config(d, Variant::CPABC, "frame", [2000, STALE]);
+    let cfg = load_daemon(&cfg_path).unwrap();
+    let l = cfg.joints[0].layouts;
+    let scen = holding(
+        d,
+        6.0,
+        "[[sensor_fault]]\nkind = \"silent\"\nstart_s = 1.5\nend_s = 3.0\n",
+    );
+    let mut sniffer = socket(&[l.force.a.msg.id, l.torque.msg.id, l.status.msg.id]);
+    let daemon = tbacd(d, &cfg_path);
+    // Real time: the silence lasts 1.5 s of wall time however fast the
+    // machine, time enough for the daemon to hear the first SIGUSR1.
+    let mut sim = tbac_sim(d, &cfg_path, &scen, "realtime");
+
+    // Watch the bus: SIGUSR1 once faulted (the sensor still silent), and
+    // again 50 force samples after it has come back.
+    #[derive(Debug, PartialEq)]
+    enum Seen {
+        Force,
+        Torque(f64, bool),
+        Status(DaemonState),
+        Usr1,
+    }
+    let mut seen = Vec::new();
+    let (mut faulted, mut back, mut resets) = (false, 0, 0);
+    let t0 = Instant::now();
+    while sim.try_wait().unwrap().is_none() {
+        assert!(
+            t0.elapsed() < Duration::from_secs(120),
+            "tbac-sim never ended"
+        );
+        let Ok(Some(Event::Frame(f))) = sniffer.recv(Duration::from_millis(100)) else {
+            continue;
+        };
+        if f.id == l.force.a.msg.id {
+            seen.push(Seen::Force);
+            back += usize::from(faulted);
+        } else if f.id == l.torque.msg.id {
+            let c = l.torque.decode(&f).unwrap();
+            seen.push(Seen::Torque(c.torque_nm, c.enable));
+        } else {
+            let state = l.status.decode(&f).unwrap().state;
+            seen.push(Seen::Status(state));
+            if state == DaemonState::Fault && !faulted {
+                faulted = true;
+                signal(&daemon, Signal::SIGUSR1);
+                seen.push(Seen::Usr1);
+                resets += 1;
+            }
+        }
+        if back == 50 && resets == 1 {
+            signal(&daemon, Signal::SIGUSR1);
+            seen.push(Seen::Usr1);
+            resets += 1;
+        }
+    }
+    let status = sim.wait().unwrap();
+    assert!(status.success(), "tbac-sim: {}", log(d, "sim"));
+    terminate(daemon, d);
+    let text = log(d, "tbacd");
+    assert_eq!(resets, 2, "{text}");
+
+    // The bound: the first faulted cycle comes at most STALE + 1 cycles
+    // (status frames) after the cycle of the last force sample, and its
+    // torque is zero.
+    let fault_at = seen
+        .iter()
+        .position(|s| *s == Seen::Status(DaemonState::Fault))
+        .unwrap();
+    let last_force = seen[..fault_at]
+        .iter()
+        .rposition(|s| *s == Seen::Force)
+        .unwrap();
+    let cycles = seen[last_force..fault_at]
+        .iter()
+        .filter(|s| matches!(s, Seen::Status(_)))
+        .count();
+    assert!(
+        cycles <= STALE as usize + 1,
+        "faulted {cycles} cycles after the last force sample"
+    );
+    assert_eq!(seen[fault_at - 1], Seen::Torque(0.0, false));
+    // Latched: zero torque through the refused reset, through the
+    // sensor's return, until the second reset.
+    let second = seen.iter().rposition(|s| *s == Seen::Usr1).unwrap();
+    for s in &seen[fault_at..second] {
+        assert!(
+            matches!(
+                s,
+                Seen::Torque(0.0, false)
+                    | Seen::Status(DaemonState::Fault)
+                    | Seen::Force
+                    | Seen::Usr1
+            ),
+            "{s:?} while latched"
+        );
+    }
+    assert!(
+        text.contains("reset refused: Unhealthy(ForceStale"),
+        "{text}"
+    );
+    assert!(text.contains("fault reset"), "{text}");
+    // And then running again, with torque.
+    assert!(
+        seen[second..]
+            .iter()
+            .any(|s| matches!(s, Seen::Torque(t, true) if *t > 1.0)),
+        "{text}"
+    );
+}
+
+#[test]
+#[ignore = "needs vcan0: tests/hil/run.sh cargo test --test hil -- --ignored"]
+fn after_sigkill_of_tbacd_the_drive_watchdog_zeroes_the_torque() {
+    const WATCHDOG_S: f64 = 0.25;
+    let dir = tempfile::tempdir().unwrap();
+    let d = dir.path();
+    let cfg_path = config(d, Variant::CPABC, "frame", WIDE);
+    let cfg = load_daemon(&cfg_path).unwrap();
+    let l = cfg.joints[0].layouts;
+    let scen = holding(d, 4.0, &format!("[drive]\nwatchdog_s = {WATCHDOG_S}\n"));
+    let daemon = tbacd(d, &cfg_path);
+    let mut sim = tbac_sim(d, &cfg_path, &scen, "realtime");
+    await_log(d, "inputs fresh: running");
+    std::thread::sleep(Duration::from_millis(1000));
+    signal(&daemon, Signal::SIGKILL);
+    let _ = wait(daemon, Duration::from_secs(3), "tbacd after SIGKILL");
+    // The drive's status on the bus from then on.
+    let mut sniffer = socket(&[l.encoder.msg.id]);
+    let mut drive_status = Vec::new();
+    while sim.try_wait().unwrap().is_none() {
+        if let Ok(Some(Event::Frame(f))) = sniffer.recv(Duration::from_millis(100)) {
+            drive_status.push(l.encoder.decode(&f).unwrap().status);
+        }
+    }
+    let status = sim.wait().unwrap();
+    assert!(status.success(), "tbac-sim: {}", log(d, "sim"));
+
+    // The drive's own record: (t, tau_applied, status, commands).
+    let rows: Vec<(f64, f64, u64, u64)> = std::fs::read_to_string(d.join("sim.csv"))
+        .unwrap()
+        .lines()
+        .skip(1)
+        .map(|l| {
+            let v: Vec<&str> = l.split(',').collect();
+            (
+                v[0].parse().unwrap(),
+                v[5].parse().unwrap(),
+                v[7].parse().unwrap(),
+                v[8].parse().unwrap(),
+            )
+        })
+        .collect();
+    let text = log(d, "tbacd");
+    assert!(!text.contains("fault:"), "not running when killed: {text}");
+    let commands = rows.last().unwrap().3;
+    let last = rows.iter().position(|r| r.3 == commands).unwrap();
+    let held = rows[last].1;
+    assert!(held > 1.0, "the joint was not held: {held} Nm");
+    // Held for the watchdog's time after the last command, then zero
+    // with the status bit to the end.
+    let trip = last + rows[last..].iter().position(|r| r.2 == WATCHDOG).unwrap();
+    let after_s = rows[trip].0 - rows[last].0;
+    eprintln!("torque zeroed {after_s:.4} s after the last command");
+    assert!(
+        (after_s - WATCHDOG_S).abs() <= 0.0015,
+        "zeroed {after_s} s after the last command"
+    );
+    assert!(rows[last..=trip].iter().all(|r| r.1 == held));
+    assert!(
+        rows[trip + 1..]
+            .iter()
+            .all(|r| r.1 == 0.0 && r.2 == WATCHDOG),
+        "torque or status after the trip"
+    );
+    // And the drive says so on the bus.
+    assert_eq!(drive_status.last(), Some(&WATCHDOG), "{drive_status:?}");
+}
+
+#[test]
+#[ignore = "needs vcan0: tests/hil/run.sh cargo test --test hil -- --ignored"]
 fn timer_mode_runs_end_to_end_and_reports_its_statistics() {
     let dir = tempfile::tempdir().unwrap();
-    let cfg = config(dir.path(), Variant::CPABC, "timer");
-    let daemon = spawn(
-        env!("CARGO_BIN_EXE_tbacd"),
-        &["--config", cfg.to_str().unwrap()],
-        &dir.path().join("tbacd.log"),
-    );
-    wait_for(&dir.path().join("telemetry.csv"));
-    let scenario = Path::new(ROOT).join("config/scenarios/exp3.toml");
-    let sim_log = dir.path().join("sim.log");
-    let mut sim = spawn(
-        env!("CARGO_BIN_EXE_tbac-sim"),
-        &[
-            "--config",
-            cfg.to_str().unwrap(),
-            "--scenario",
-            scenario.to_str().unwrap(),
-            "--timeout-s",
-            "20",
-        ],
-        &sim_log,
-    );
-    // Running once both inputs are fresh; then a while in timer mode.
-    let log_path = dir.path().join("tbacd.log");
-    let t0 = Instant::now();
-    while !std::fs::read_to_string(&log_path)
-        .unwrap()
-        .contains("inputs fresh: running")
-    {
-        let sim_says = std::fs::read_to_string(&sim_log).unwrap_or_default();
-        assert!(
-            t0.elapsed() < Duration::from_secs(60),
-            "never running; tbac-sim: {sim_says}"
-        );
-        std::thread::sleep(Duration::from_millis(50));
-    }
+    let d = dir.path();
+    let cfg = config(d, Variant::CPABC, "timer", WIDE);
+    let daemon = tbacd(d, &cfg);
+    let mut sim = tbac_sim(d, &cfg, &scenario("exp3"), "realtime");
+    await_log(d, "inputs fresh: running");
     std::thread::sleep(Duration::from_secs(2));
-    let status = terminate(daemon, Duration::from_secs(3));
-    let log = std::fs::read_to_string(&log_path).unwrap();
-    assert!(status.success(), "{log}");
+    terminate(daemon, d);
+    let text = log(d, "tbacd");
     assert!(
-        log.contains("latency p50") && log.contains("wake-up p50"),
-        "{log}"
+        text.contains("latency p50") && text.contains("wake-up p50"),
+        "{text}"
     );
     let _ = sim.kill();
     let _ = sim.wait();
-    assert!(!telemetry(dir.path()).is_empty());
+    assert!(!telemetry(d).is_empty());
 }

@@ -267,14 +267,7 @@ fn run(path: &Path, dry_run: bool) -> anyhow::Result<()> {
                 }
             }
         }
-        let decimation = u64::from(config.telemetry_decimation);
-        while let Some(r) = records.pop() {
-            if let Some(w) = &mut csv
-                && r.cycle % decimation == 0
-            {
-                w.serialize(telemetry::row(&r, config.period_s))?;
-            }
-        }
+        write_records(&records, &mut csv, &config)?;
         let cycles = control.cycles.load(Ordering::Acquire);
         let state = control.state.load(Ordering::Acquire);
         let running = state == DaemonState::Running as u8;
@@ -294,6 +287,8 @@ fn run(path: &Path, dry_run: bool) -> anyhow::Result<()> {
     let (stats, timing) = rt_loop
         .join()
         .map_err(|_| anyhow::anyhow!("the loop panicked"))??;
+    // The records of the last cycles, the stop cycle's among them.
+    write_records(&records, &mut csv, &config)?;
     // The loop sent zero torque on its way out; repeat it.
     let mut bus = open()?;
     let repeat = config
@@ -313,6 +308,23 @@ fn run(path: &Path, dry_run: bool) -> anyhow::Result<()> {
     let _ = sd_notify::notify(&[sd_notify::NotifyState::Stopping]);
     tracing::info!("stopped: {stats:?}");
     tracing::info!("{timing}");
+    Ok(())
+}
+
+/// Writes the records waiting in the queue, one in `telemetry_decimation`.
+fn write_records<W: Write>(
+    records: &ArrayQueue<Record>,
+    csv: &mut Option<csv::Writer<W>>,
+    config: &DaemonConfig,
+) -> anyhow::Result<()> {
+    let decimation = u64::from(config.telemetry_decimation);
+    while let Some(r) = records.pop() {
+        if let Some(w) = csv
+            && r.cycle % decimation == 0
+        {
+            w.serialize(telemetry::row(&r, config.period_s))?;
+        }
+    }
     Ok(())
 }
 

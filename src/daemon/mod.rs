@@ -97,7 +97,9 @@ pub struct JointLoop {
     encoder_seq: Sequence,
     force_seq: Sequence,
     force_asm: ForceAssembler,
-    fresh_encoder: Option<EncoderSample>,
+    /// The fresh encoder sample and the sample periods since the
+    /// previous one, by its counter.
+    fresh_encoder: Option<(EncoderSample, u32)>,
     fresh_force: Option<ForceSample>,
     last_q: f64,
     last_f: f64,
@@ -171,10 +173,15 @@ impl JointLoop {
         let l = &self.layouts;
         if frame.id == l.encoder.msg.id {
             let s = l.encoder.decode(frame)?;
+            let mut lost = 0;
             if let (Some(c), Some(sig)) = (s.counter, l.encoder.counter) {
-                self.refused.lost += self.encoder_seq.accept(frame.id, c, sig.length)?;
+                lost = self.encoder_seq.accept(frame.id, c, sig.length)?;
+                self.refused.lost += lost;
             }
-            self.fresh_encoder = Some(s);
+            // Two samples in one cycle: the periods add up.
+            let before = self.fresh_encoder.map_or(0, |(_, p)| p);
+            let periods = u32::try_from(lost + 1).unwrap_or(u32::MAX);
+            self.fresh_encoder = Some((s, before.saturating_add(periods)));
             return Ok(Accepted::Encoder);
         }
         if l.force.ids().any(|id| id == frame.id) {
@@ -219,9 +226,18 @@ impl JointLoop {
         step: bool,
     ) -> Result<Output, WireError> {
         let (enc, force) = (self.fresh_encoder.take(), self.fresh_force.take());
-        self.monitor
-            .observe(enc.as_ref(), force.as_ref(), deadline_missed, bus);
-        if let Some(e) = enc {
+        self.monitor.observe(
+            enc.as_ref().map(|(e, p)| (e, *p)),
+            force.as_ref(),
+            deadline_missed,
+            bus,
+        );
+        let l = &self.layouts;
+        self.encoder_seq
+            .tick(l.encoder.counter.map_or(8, |c| c.length));
+        self.force_seq
+            .tick(l.force.a.counter.map_or(8, |c| c.length));
+        if let Some((e, _)) = enc {
             self.last_q = e.position_rad;
         }
         if let Some(f) = force {
@@ -252,14 +268,16 @@ impl JointLoop {
         };
         let cmd = self.monitor.command(proposed);
         self.last_tau = cmd.torque_nm;
-        self.counter = self.counter.wrapping_add(1);
         let send = step
             || matches!(
                 self.monitor.state(),
                 DaemonState::Fault | DaemonState::Stopped
             );
+        // The counter counts the frames sent: a drive that checks it sees
+        // a gap only where a frame was lost.
         let torque = send
             .then(|| {
+                self.counter = self.counter.wrapping_add(1);
                 self.layouts.torque.encode(&TorqueCommand {
                     torque_nm: cmd.torque_nm,
                     enable: cmd.enable,
@@ -290,5 +308,81 @@ impl JointLoop {
                 latency_ns: 0,
             },
         })
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::config::RawDaemon;
+    use std::path::Path;
+
+    const T: f64 = 0.001;
+
+    fn joint() -> JointLoop {
+        let root = Path::new(env!("CARGO_MANIFEST_DIR"));
+        let text = std::fs::read_to_string(root.join("config/vcan.toml")).unwrap();
+        let cfg = RawDaemon::parse(&text).unwrap().validate(root).unwrap();
+        JointLoop::new(&cfg.joints[0], T)
+    }
+
+    /// Feeds an encoder sample at `q_rad` and a zero force sample, both
+    /// with `counter`.
+    fn samples(j: &mut JointLoop, q_rad: f64, counter: u64) {
+        let l = *j.layouts();
+        let enc = l.encoder.encode(&EncoderSample {
+            position_rad: q_rad,
+            velocity_rad_s: Some(0.0),
+            status: 0,
+            counter: Some(counter),
+        });
+        let (force, _) = l
+            .force
+            .encode(&ForceSample {
+                force_nm: 0.0,
+                status: 0,
+                counter: Some(counter),
+            })
+            .unwrap();
+        assert_eq!(j.accept(&force), Ok(Accepted::Force));
+        assert_eq!(j.accept(&enc.unwrap()), Ok(Accepted::Encoder));
+    }
+
+    fn torque_counter(j: &JointLoop, out: &Output) -> u64 {
+        j.layouts()
+            .torque
+            .decode(&out.torque.unwrap())
+            .unwrap()
+            .counter
+    }
+
+    #[test]
+    fn watchdog_ticks_send_nothing_and_leave_the_torque_counter_alone() {
+        let mut j = joint();
+        samples(&mut j, 0.0, 1);
+        let out = j.cycle(0, false, None, true).unwrap();
+        assert_eq!(torque_counter(&j, &out), 1);
+        // Within the staleness limit (3 cycles): running, silent.
+        for _ in 0..3 {
+            assert_eq!(j.cycle(1, false, None, false).unwrap().torque, None);
+        }
+        // A drive checking the counter sees the next frame, not a jump.
+        samples(&mut j, 0.0, 2);
+        let out = j.cycle(1, false, None, true).unwrap();
+        assert_eq!(torque_counter(&j, &out), 2);
+    }
+
+    #[test]
+    fn the_speed_check_counts_the_sample_periods_the_counter_skipped() {
+        // 6 mm between samples 1 and 3 in one cycle: 3 rad/s over the
+        // two sample periods, under the 4 rad/s limit; 6 rad/s had the
+        // cycle been taken for the time.
+        let mut j = joint();
+        samples(&mut j, 0.0, 1);
+        j.cycle(0, false, None, true).unwrap();
+        samples(&mut j, 0.006, 3);
+        j.cycle(1, false, None, true).unwrap();
+        assert_eq!(j.monitor().state(), DaemonState::Running);
+        assert_eq!(j.refused().lost, 2);
     }
 }

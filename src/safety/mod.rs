@@ -180,12 +180,19 @@ impl Monitor {
     }
 
     /// Checks this cycle's inputs: the samples that arrived fresh (already
-    /// decoded and counter-checked by the wire layer), whether the cycle
-    /// missed its deadline, and what the bus reported. Latches a fault on
-    /// any breach; moves Starting to Running once both inputs are fresh.
+    /// decoded and counter-checked by the wire layer), the encoder's with
+    /// the sample periods since its previous one by its counter (1 when
+    /// nothing was lost), whether the cycle missed its deadline, and what
+    /// the bus reported. Latches a fault on any breach; moves Starting to
+    /// Running once both inputs are fresh.
+    ///
+    /// The speed between two encoder samples is taken over the longer of
+    /// the cycles and the sample periods between them: a loop held up
+    /// while the encoder kept sampling sees one big step that took many
+    /// periods, not an impossible speed.
     pub fn observe(
         &mut self,
-        encoder: Option<&EncoderSample>,
+        encoder: Option<(&EncoderSample, u32)>,
         force: Option<&ForceSample>,
         deadline_missed: bool,
         bus: Option<BusFault>,
@@ -198,13 +205,13 @@ impl Monitor {
 
         // Cycles since the previous encoder sample, for the jump check.
         let gap = self.encoder_age.map(|a| a.saturating_add(1));
-        if let Some(e) = encoder {
+        if let Some((e, periods)) = encoder {
             let q = e.position_rad;
             if !(l.position_min..=l.position_max).contains(&q) {
                 note(Fault::PositionLimit(q));
             }
             if let (Some(q0), Some(gap)) = (self.last_position, gap) {
-                let v = (q - q0) / (f64::from(gap) * self.period_s);
+                let v = (q - q0) / (f64::from(gap.max(periods)) * self.period_s);
                 if v.abs() > l.velocity_max {
                     note(Fault::VelocityLimit(v));
                 }
@@ -423,13 +430,13 @@ mod tests {
     fn running() -> Monitor {
         let mut m = Monitor::new(limits(FaultReaction::Zero), T);
         assert_eq!(m.command(Some(1.0)).torque_nm, 0.0, "zero while starting");
-        m.observe(Some(&enc(0.0)), Some(&force(0.0)), false, None);
+        m.observe(Some((&enc(0.0), 1)), Some(&force(0.0)), false, None);
         assert_eq!(m.state(), DaemonState::Running);
         m
     }
 
     fn healthy_cycle(m: &mut Monitor, q: f64) {
-        m.observe(Some(&enc(q)), Some(&force(0.0)), false, None);
+        m.observe(Some((&enc(q), 1)), Some(&force(0.0)), false, None);
     }
 
     fn assert_fault(m: &mut Monitor, code: u8) {
@@ -477,10 +484,10 @@ mod tests {
         assert_fault(&mut m, 4);
         let mut m = running();
         for _ in 0..3 {
-            m.observe(Some(&enc(0.0)), None, false, None);
+            m.observe(Some((&enc(0.0), 1)), None, false, None);
         }
         assert_eq!(m.state(), DaemonState::Running, "3 cycles is still fresh");
-        m.observe(Some(&enc(0.0)), None, false, None);
+        m.observe(Some((&enc(0.0), 1)), None, false, None);
         assert_fault(&mut m, 5);
 
         let mut m = running();
@@ -494,23 +501,27 @@ mod tests {
         healthy_cycle(&mut m, 0.007); // 3.5 rad/s over the two-cycle gap
         assert_eq!(m.state(), DaemonState::Running);
         let mut m = running();
+        // 7 mm in one cycle, but two sample periods by the counter: 3.5 rad/s.
+        m.observe(Some((&enc(0.007), 2)), Some(&force(0.0)), false, None);
+        assert_eq!(m.state(), DaemonState::Running);
+        let mut m = running();
         let mut e = enc(0.0);
         e.velocity_rad_s = Some(-4.5);
-        m.observe(Some(&e), Some(&force(0.0)), false, None);
+        m.observe(Some((&e, 1)), Some(&force(0.0)), false, None);
         assert_fault(&mut m, 7);
         let mut m = running();
         e = enc(0.0);
         e.status = 0x4;
-        m.observe(Some(&e), Some(&force(0.0)), false, None);
+        m.observe(Some((&e, 1)), Some(&force(0.0)), false, None);
         assert_fault(&mut m, 10);
 
         let mut m = running();
-        m.observe(Some(&enc(0.0)), Some(&force(41.0)), false, None);
+        m.observe(Some((&enc(0.0), 1)), Some(&force(41.0)), false, None);
         assert_fault(&mut m, 8);
         let mut m = running();
         let mut f = force(1.0);
         f.status = 1;
-        m.observe(Some(&enc(0.0)), Some(&f), false, None);
+        m.observe(Some((&enc(0.0), 1)), Some(&f), false, None);
         assert_fault(&mut m, 9);
     }
 
@@ -518,10 +529,10 @@ mod tests {
     fn deadline_misses_must_be_consecutive() {
         let mut m = running();
         for missed in [true, true, false, true, true] {
-            m.observe(Some(&enc(0.0)), Some(&force(0.0)), missed, None);
+            m.observe(Some((&enc(0.0), 1)), Some(&force(0.0)), missed, None);
         }
         assert_eq!(m.state(), DaemonState::Running);
-        m.observe(Some(&enc(0.0)), Some(&force(0.0)), true, None);
+        m.observe(Some((&enc(0.0), 1)), Some(&force(0.0)), true, None);
         assert_fault(&mut m, 11);
     }
 
@@ -534,7 +545,7 @@ mod tests {
             BusFault::NoBuffers,
         ] {
             let mut m = running();
-            m.observe(Some(&enc(0.0)), Some(&force(0.0)), false, Some(b));
+            m.observe(Some((&enc(0.0), 1)), Some(&force(0.0)), false, Some(b));
             assert_fault(&mut m, 12);
         }
     }
@@ -569,7 +580,7 @@ mod tests {
     #[test]
     fn ramp_reaction_goes_to_zero_within_its_time() {
         let mut m = Monitor::new(limits(FaultReaction::Ramp(0.01)), T);
-        m.observe(Some(&enc(0.0)), Some(&force(0.0)), false, None);
+        m.observe(Some((&enc(0.0), 1)), Some(&force(0.0)), false, None);
         let mut t = 0.0;
         for _ in 0..4 {
             t += 2.0;
@@ -620,7 +631,7 @@ mod tests {
             let mut m = Monitor::new(l.clone(), T);
             let mut prev = 0.0;
             for (q, f, missed, tau, action) in cycles {
-                m.observe(q.map(enc).as_ref(), f.map(force).as_ref(), missed && action < 4, None);
+                m.observe(q.map(enc).as_ref().map(|e| (e, 1)), f.map(force).as_ref(), missed && action < 4, None);
                 if action == 19 {
                     let _ = m.reset();
                 }

@@ -33,7 +33,6 @@ pub const SATURATED: u64 = 0x1;
 pub struct Servo {
     world: World,
     layouts: Layouts,
-    counter: u64,
     commands: Sequence,
     /// Valid commands received.
     received: u64,
@@ -74,7 +73,6 @@ impl Servo {
         Ok(Servo {
             world: World::new(scenario, period_s)?,
             layouts,
-            counter: 0,
             commands: Sequence::default(),
             received: 0,
             held_nm: 0.0,
@@ -110,11 +108,13 @@ impl Servo {
 
     /// The current measurement as frames: force A, force B (split
     /// samples), encoder; the force frames as the sensor's faults have it.
+    /// The counters count sample periods (k + 1 at t = kT), so periods a
+    /// real-time run skipped show as lost frames.
     pub fn measurement(&mut self) -> Result<[Option<Frame>; 3], WireError> {
         let t = self.world.time_s();
         let m = self.world.measure();
         let faults = self.world.scenario().sensor_faults(t);
-        self.counter = self.counter.wrapping_add(1);
+        let counter = self.world.step() + 1;
         let force = if faults.silent {
             [None, None]
         } else if faults.frozen && self.last_force[0].is_some() {
@@ -123,7 +123,7 @@ impl Servo {
             let (fa, fb) = self.layouts.force.encode(&ForceSample {
                 force_nm: m.f,
                 status: if m.f_saturated { SATURATED } else { 0 },
-                counter: Some(self.counter),
+                counter: Some(counter),
             })?;
             self.last_force = [Some(fa), fb];
             self.last_force
@@ -132,7 +132,7 @@ impl Servo {
             position_rad: m.q_s,
             velocity_rad_s: Some(0.0),
             status: self.status(),
-            counter: Some(self.counter),
+            counter: Some(counter),
         })?;
         Ok([force[0], force[1], Some(enc)])
     }

@@ -113,6 +113,11 @@ impl World {
         (self.sc.duration_s / self.period_s).round() as u64
     }
 
+    /// k, the periods advanced so far.
+    pub fn step(&self) -> u64 {
+        self.k
+    }
+
     /// t = kT [s], the time of the next measurement.
     pub fn time_s(&self) -> f64 {
         self.k as f64 * self.period_s

@@ -546,9 +546,19 @@ impl Layouts {
 /// Checks a rolling counter of `bits` bits: it must advance. A jump of
 /// more than one means frames were lost (reported, accepted); no advance
 /// is a repeat, a step back (more than half the range) a stale frame.
+///
+/// After a silence longer than half the range a counter can no longer
+/// tell a new frame from an old one, so [`Sequence::tick`] forgets the
+/// last counter then and the next frame starts the sequence afresh
+/// (otherwise a sensor back from a long silence could be refused as stale
+/// for up to half the range). The price: a frame recorded before such a
+/// silence and replayed after it passes the counter check; the monitor's
+/// plausibility checks (position jump, range) still apply to it.
 #[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
 pub struct Sequence {
     last: Option<u64>,
+    /// Cycles since the last accepted frame.
+    idle: u64,
 }
 
 impl Sequence {
@@ -558,6 +568,7 @@ impl Sequence {
         let modulus = 1u128 << bits.clamp(1, 64);
         let Some(last) = self.last else {
             self.last = Some(counter);
+            self.idle = 0;
             return Ok(0);
         };
         let ahead = ((u128::from(counter) + modulus - u128::from(last) % modulus) % modulus) as u64;
@@ -568,7 +579,18 @@ impl Sequence {
             return Err(WireError::Stale { id, counter, last });
         }
         self.last = Some(counter);
+        self.idle = 0;
         Ok(ahead - 1)
+    }
+
+    /// One control cycle has passed; after more than half the range of a
+    /// `bits`-bit counter without an accepted frame the last counter is
+    /// forgotten.
+    pub fn tick(&mut self, bits: u8) {
+        self.idle = self.idle.saturating_add(1);
+        if u128::from(self.idle) > (1u128 << bits.clamp(1, 64)) / 2 {
+            self.last = None;
+        }
     }
 
     /// Forgets the last counter (after a fault reset).
@@ -602,6 +624,16 @@ mod tests {
             })
         );
         s.reset();
+        assert_eq!(s.accept(id, 1, 8), Ok(0));
+        // Back from a silence of 128 cycles: still checked; of 129: afresh.
+        for _ in 0..128 {
+            s.tick(8);
+        }
+        assert!(matches!(
+            s.accept(id, 1, 8),
+            Err(WireError::Repeated { .. })
+        ));
+        s.tick(8);
         assert_eq!(s.accept(id, 1, 8), Ok(0));
     }
 

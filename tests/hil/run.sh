@@ -21,6 +21,22 @@ up_vcan0() {
     ip link set up vcan0
 }
 
+# Installs Debian packages when we can (root, apt), else says what to
+# install and fails.
+install() {
+    if [ "$(id -u)" = 0 ] && command -v apt-get >/dev/null; then
+        say "installing $*"
+        apt-get update -qq
+        DEBIAN_FRONTEND=noninteractive apt-get install -y -qq "$@" >/dev/null
+    else
+        say "needed and not installed: $* (as root on Debian: apt-get install $*)"
+        exit 1
+    fi
+}
+
+# The tests capture the bus with candump, wherever they run.
+command -v candump >/dev/null || install can-utils
+
 # 1. This kernel has vcan: run here.
 if ip link add dev tbacprobe0 type vcan 2>/dev/null; then
     ip link del tbacprobe0
@@ -28,7 +44,7 @@ if ip link add dev tbacprobe0 type vcan 2>/dev/null; then
     exec "$@"
 fi
 
-# 2. A VM. Packages first, where we can install them.
+# 2. A VM (this kernel has no vcan). Packages first, where we can install them.
 need=()
 command -v qemu-system-x86_64 >/dev/null || need+=(qemu-system-x86)
 ls /boot/vmlinuz-* >/dev/null 2>&1 || need+=(linux-image-amd64)
@@ -37,14 +53,7 @@ command -v modprobe >/dev/null || need+=(kmod)
 command -v cpio >/dev/null || need+=(cpio)
 command -v ip >/dev/null || need+=(iproute2)
 if [ "${#need[@]}" -gt 0 ]; then
-    if [ "$(id -u)" = 0 ] && command -v apt-get >/dev/null; then
-        say "installing ${need[*]}"
-        apt-get update -qq
-        DEBIAN_FRONTEND=noninteractive apt-get install -y -qq "${need[@]}" >/dev/null
-    else
-        say "this kernel has no vcan, and a VM needs: ${need[*]} (Debian: apt-get install ${need[*]})"
-        exit 1
-    fi
+    install "${need[@]}"
 fi
 
 kernel=$(ls /boot/vmlinuz-* | sort -V | tail -n 1)
@@ -86,6 +95,9 @@ mount -t 9p -o trans=virtio,version=9p2000.L,msize=262144 hostroot /mnt
 mount -t proc proc /mnt/proc
 mount -t sysfs sys /mnt/sys
 mount -t devtmpfs dev /mnt/dev
+# The tests' scratch files in the guest's memory, not over 9p.
+mkdir -p /mnt/dev/shm
+mount -t tmpfs tmpfs /mnt/dev/shm
 for m in $can_modules; do chroot /mnt /sbin/insmod \$m 2>/dev/null; done
 chroot /mnt /bin/bash "\$tbac_cmd"
 echo \$? > /mnt\$tbac_status
@@ -105,6 +117,7 @@ echo 99 >"$status"
     for v in CARGO_HOME RUSTUP_HOME CARGO_TARGET_DIR RUST_BACKTRACE CI; do
         [ -n "${!v:-}" ] && echo "export $v=$(printf %q "${!v}")"
     done
+    echo "export TMPDIR=/dev/shm"
     echo "cd $(printf %q "$PWD")"
     declare -f up_vcan0
     echo "up_vcan0"
