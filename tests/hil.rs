@@ -494,9 +494,10 @@ fn a_silent_sensor_faults_within_the_staleness_bound_and_stays_latched() {
     let text = log(d, "tbacd");
     assert_eq!(resets, 2, "{text}");
 
-    // The bound: the first faulted cycle comes at most STALE + 1 cycles
-    // (status frames) after the cycle of the last force sample, and its
-    // torque is zero.
+    // The bound: the first faulted cycle comes STALE + 1 cycles (status
+    // frames) after the cycle of the last force sample, and its torque is
+    // zero. Counted on the bus, where the status frame of the cycle
+    // before may come just after that sample: one more.
     let fault_at = seen
         .iter()
         .position(|s| *s == Seen::Status(DaemonState::Fault))
@@ -510,7 +511,7 @@ fn a_silent_sensor_faults_within_the_staleness_bound_and_stays_latched() {
         .filter(|s| matches!(s, Seen::Status(_)))
         .count();
     assert!(
-        cycles <= STALE as usize + 1,
+        cycles <= STALE as usize + 2,
         "faulted {cycles} cycles after the last force sample"
     );
     assert_eq!(seen[fault_at - 1], Seen::Torque(0.0, false));
