@@ -10,13 +10,23 @@ use std::path::Path;
 use std::sync::atomic::Ordering;
 use std::time::Duration;
 use tbac::bus::{Bus, Event, Loopback, loopback};
-use tbac::config::{DaemonConfig, load_daemon};
+use tbac::config::{DaemonConfig, RawDaemon};
 use tbac::daemon::run::{BusLoop, Control, LoopEvent, RunStats};
 use tbac::daemon::{JointLoop, Record};
 use tbac::wire::{DaemonState, EncoderSample, ForceSample, Frame, FrameId, Status, TorqueCommand};
 
+/// config/vcan.toml with the staleness limits of a real joint (3 cycles,
+/// as config/tbacd.toml): this script is never slow.
 fn config() -> DaemonConfig {
-    load_daemon(&Path::new(env!("CARGO_MANIFEST_DIR")).join("config/vcan.toml")).unwrap()
+    let root = Path::new(env!("CARGO_MANIFEST_DIR"));
+    let text = std::fs::read_to_string(root.join("config/vcan.toml"))
+        .unwrap()
+        .replacen("encoder_stale_cycles = 500", "encoder_stale_cycles = 3", 1)
+        .replacen("force_stale_cycles = 500", "force_stale_cycles = 3", 1);
+    let cfg = RawDaemon::parse(&text).unwrap().validate(root).unwrap();
+    assert_eq!(cfg.joints[0].safety.force_stale_cycles, 3);
+    assert_eq!(cfg.joints[0].safety.encoder_stale_cycles, 3);
+    cfg
 }
 
 /// The test's end of the bus, playing servo and sensor.

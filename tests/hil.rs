@@ -48,12 +48,12 @@ fn config(dir: &Path, variant: Variant, trigger: &str, stale: [u32; 2]) -> PathB
         )
         .replacen("decimation = 10 ", "decimation = 1 ", 1)
         .replacen(
-            "encoder_stale_cycles = 3",
+            "encoder_stale_cycles = 500",
             &format!("encoder_stale_cycles = {}", stale[0]),
             1,
         )
         .replacen(
-            "force_stale_cycles = 3",
+            "force_stale_cycles = 500",
             &format!("force_stale_cycles = {}", stale[1]),
             1,
         )

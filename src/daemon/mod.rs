@@ -362,7 +362,7 @@ mod tests {
         samples(&mut j, 0.0, 1);
         let out = j.cycle(0, false, None, true).unwrap();
         assert_eq!(torque_counter(&j, &out), 1);
-        // Within the staleness limit (3 cycles): running, silent.
+        // Within the staleness limit: running, and silent.
         for _ in 0..3 {
             assert_eq!(j.cycle(1, false, None, false).unwrap().torque, None);
         }
