@@ -546,6 +546,48 @@ fn a_silent_sensor_faults_within_the_staleness_bound_and_stays_latched() {
 
 #[test]
 #[ignore = "needs vcan0: tests/hil/run.sh cargo test --test hil -- --ignored"]
+fn a_frozen_sensor_is_refused_and_a_saturated_one_faults() {
+    let dir = tempfile::tempdir().unwrap();
+    let d = dir.path();
+    let cfg_path = config(d, Variant::CPABC, "frame", WIDE);
+    let scen = holding(
+        d,
+        2.0,
+        "[[sensor_fault]]\nkind = \"freeze\"\nstart_s = 0.5\nend_s = 0.7\n\
+         [[sensor_fault]]\nkind = \"saturate\"\nstart_s = 1.5\nend_s = 2.0\nvalue = 30.0\n",
+    );
+    let daemon = tbacd(d, &cfg_path);
+    let sim = tbac_sim(d, &cfg_path, &scen, "lockstep");
+    let status = wait(sim, Duration::from_secs(120), "tbac-sim");
+    assert!(status.success(), "tbac-sim: {}", log(d, "sim"));
+    terminate(daemon, d);
+    // Lock-step: 200 samples repeat the frame of t = 0.499 s, each
+    // refused; so is the first fresh one, 201 counts ahead, which an 8-bit
+    // counter cannot tell from a stale frame; the second re-synchronises.
+    assert_eq!(stat(d, "counter"), 201, "{}", log(d, "tbacd"));
+    // The first saturated sample (t = 1.5 s) faults its own cycle, to
+    // zero torque; nothing faulted before.
+    let text = std::fs::read_to_string(d.join("telemetry.csv")).unwrap();
+    let rows: Vec<Vec<f64>> = text
+        .lines()
+        .skip(1)
+        .map(|l| l.split(',').map(|x| x.parse().unwrap()).collect())
+        .collect();
+    let fault = rows
+        .iter()
+        .find(|r| r[8] == f64::from(DaemonState::Fault as u8))
+        .unwrap();
+    assert!(
+        (fault[0] - 1.5).abs() < 1e-9,
+        "faulted at t = {} s",
+        fault[0]
+    );
+    assert_eq!((fault[3], fault[9]), (0.0, 9.0), "{fault:?}");
+    assert!(log(d, "tbacd").contains("saturat"));
+}
+
+#[test]
+#[ignore = "needs vcan0: tests/hil/run.sh cargo test --test hil -- --ignored"]
 fn after_sigkill_of_tbacd_the_drive_watchdog_zeroes_the_torque() {
     const WATCHDOG_S: f64 = 0.25;
     let dir = tempfile::tempdir().unwrap();

@@ -232,11 +232,6 @@ impl JointLoop {
             deadline_missed,
             bus,
         );
-        let l = &self.layouts;
-        self.encoder_seq
-            .tick(l.encoder.counter.map_or(8, |c| c.length));
-        self.force_seq
-            .tick(l.force.a.counter.map_or(8, |c| c.length));
         if let Some((e, _)) = enc {
             self.last_q = e.position_rad;
         }

@@ -547,18 +547,21 @@ impl Layouts {
 /// more than one means frames were lost (reported, accepted); no advance
 /// is a repeat, a step back (more than half the range) a stale frame.
 ///
-/// After a silence longer than half the range a counter can no longer
-/// tell a new frame from an old one, so [`Sequence::tick`] forgets the
-/// last counter then and the next frame starts the sequence afresh
-/// (otherwise a sensor back from a long silence could be refused as stale
-/// for up to half the range). The price: a frame recorded before such a
-/// silence and replayed after it passes the counter check; the monitor's
-/// plausibility checks (position jump, range) still apply to it.
+/// After a silence or a freeze longer than half the range, a counter can
+/// no longer tell a new frame from an old one: the sensor's first fresh
+/// frame looks stale. As AUTOSAR's E2E receivers do, the sequence then
+/// re-synchronises on consecutive frames: a stale-looking frame whose
+/// counter is one past the previous stale-looking frame is accepted (the
+/// frames lost in between are unknown, reported as 0). So the first
+/// frame after such a gap is refused and the second starts the sequence
+/// afresh. The price: two consecutive old frames replayed in order pass
+/// the counter check; the monitor's plausibility checks (position jump,
+/// range) still apply to them.
 #[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
 pub struct Sequence {
     last: Option<u64>,
-    /// Cycles since the last accepted frame.
-    idle: u64,
+    /// The last stale-looking counter, a candidate to re-synchronise on.
+    stale: Option<u64>,
 }
 
 impl Sequence {
@@ -566,9 +569,9 @@ impl Sequence {
     /// lost since the last one.
     pub fn accept(&mut self, id: FrameId, counter: u64, bits: u8) -> Result<u64, WireError> {
         let modulus = 1u128 << bits.clamp(1, 64);
+        let next = |c: u64| ((u128::from(c) + 1) % modulus) as u64;
         let Some(last) = self.last else {
-            self.last = Some(counter);
-            self.idle = 0;
+            (self.last, self.stale) = (Some(counter), None);
             return Ok(0);
         };
         let ahead = ((u128::from(counter) + modulus - u128::from(last) % modulus) % modulus) as u64;
@@ -576,26 +579,20 @@ impl Sequence {
             return Err(WireError::Repeated { id, counter });
         }
         if u128::from(ahead) > modulus / 2 {
+            if self.stale.map(next) == Some(counter) {
+                (self.last, self.stale) = (Some(counter), None);
+                return Ok(0);
+            }
+            self.stale = Some(counter);
             return Err(WireError::Stale { id, counter, last });
         }
-        self.last = Some(counter);
-        self.idle = 0;
+        (self.last, self.stale) = (Some(counter), None);
         Ok(ahead - 1)
-    }
-
-    /// One control cycle has passed; after more than half the range of a
-    /// `bits`-bit counter without an accepted frame the last counter is
-    /// forgotten.
-    pub fn tick(&mut self, bits: u8) {
-        self.idle = self.idle.saturating_add(1);
-        if u128::from(self.idle) > (1u128 << bits.clamp(1, 64)) / 2 {
-            self.last = None;
-        }
     }
 
     /// Forgets the last counter (after a fault reset).
     pub fn reset(&mut self) {
-        self.last = None;
+        *self = Sequence::default();
     }
 }
 
@@ -625,16 +622,21 @@ mod tests {
         );
         s.reset();
         assert_eq!(s.accept(id, 1, 8), Ok(0));
-        // Back from a silence of 128 cycles: still checked; of 129: afresh.
-        for _ in 0..128 {
-            s.tick(8);
-        }
+        // Back after 200 frames: the first looks stale, the next one
+        // re-synchronises; an isolated stale frame does not.
+        assert!(matches!(s.accept(id, 200, 8), Err(WireError::Stale { .. })));
+        assert!(matches!(s.accept(id, 202, 8), Err(WireError::Stale { .. })));
+        assert_eq!(s.accept(id, 203, 8), Ok(0));
+        assert_eq!(s.accept(id, 204, 8), Ok(0));
         assert!(matches!(
-            s.accept(id, 1, 8),
+            s.accept(id, 204, 8),
             Err(WireError::Repeated { .. })
         ));
-        s.tick(8);
-        assert_eq!(s.accept(id, 1, 8), Ok(0));
+        // And across the wrap.
+        let mut s = Sequence::default();
+        assert_eq!(s.accept(id, 100, 8), Ok(0));
+        assert!(matches!(s.accept(id, 255, 8), Err(WireError::Stale { .. })));
+        assert_eq!(s.accept(id, 0, 8), Ok(0));
     }
 
     #[test]
