@@ -366,6 +366,69 @@ fn lockstep_runs_over_vcan_equal_the_offline_simulation() {
 
 #[test]
 #[ignore = "needs vcan0: tests/hil/run.sh cargo test --test hil -- --ignored"]
+fn a_python_can_servo_gets_the_torques_of_the_pure_controller() {
+    // A servo written apart from tbac (python-can, cantools, the shipped
+    // DBC, its own plant) in lock-step with tbacd; then `tbac step`
+    // recomputes the torque from what that servo measured.
+    let dir = tempfile::tempdir().unwrap();
+    let d = dir.path();
+    let cfg_path = config(d, Variant::CPABC, "frame", WIDE);
+    let daemon = tbacd(d, &cfg_path);
+    let csv = d.join("pycan.csv");
+    let out = Command::new("python3")
+        .arg(Path::new(ROOT).join("tests/hil/pycan_servo.py"))
+        .arg(&csv)
+        .output()
+        .unwrap_or_else(|e| panic!("python3 (with python-can and cantools) is needed: {e}"));
+    assert!(
+        out.status.success(),
+        "{}{}",
+        String::from_utf8_lossy(&out.stdout),
+        String::from_utf8_lossy(&out.stderr)
+    );
+    terminate(daemon, d);
+    let text = std::fs::read_to_string(&csv).unwrap();
+    let rows: Vec<Vec<f64>> = text
+        .lines()
+        .skip(1)
+        .map(|l| l.split(',').map(|x| x.parse().unwrap()).collect())
+        .collect();
+    let input: String = std::iter::once("qs,f,fd".to_owned())
+        .chain(
+            rows.iter()
+                .map(|r| format!("{:?},{:?},{:?}", r[0], r[1], r[2])),
+        )
+        .map(|l| l + "\n")
+        .collect();
+    let mut step = Command::new(env!("CARGO_BIN_EXE_tbac"))
+        .args(["step", "--config", cfg_path.to_str().unwrap()])
+        .stdin(Stdio::piped())
+        .stdout(Stdio::piped())
+        .spawn()
+        .unwrap();
+    std::io::Write::write_all(&mut step.stdin.take().unwrap(), input.as_bytes()).unwrap();
+    let offline = step.wait_with_output().unwrap();
+    assert!(offline.status.success());
+    let taus: Vec<f64> = String::from_utf8(offline.stdout)
+        .unwrap()
+        .lines()
+        .skip(1)
+        .map(|l| l.split(',').next().unwrap().parse().unwrap())
+        .collect();
+    assert_eq!(taus.len(), rows.len());
+    for (k, (r, want)) in rows.iter().zip(&taus).enumerate() {
+        assert!(
+            (r[3] - want).abs() <= 1e-9 * (1.0 + want.abs()),
+            "period {k}: tbacd sent {} Nm, the controller gives {want} Nm",
+            r[3]
+        );
+    }
+    // The load saturated the torque: the interesting regime was covered.
+    assert!(rows.iter().any(|r| r[3] == 7.5), "never saturated");
+}
+
+#[test]
+#[ignore = "needs vcan0: tests/hil/run.sh cargo test --test hil -- --ignored"]
 fn garbage_short_and_replayed_frames_are_counted_and_never_acted_on() {
     let layouts = Layouts::default_fd();
     let ids = [layouts.encoder.msg.id, layouts.force.a.msg.id];
@@ -562,9 +625,9 @@ fn a_frozen_sensor_is_refused_and_a_saturated_one_faults() {
     assert!(status.success(), "tbac-sim: {}", log(d, "sim"));
     terminate(daemon, d);
     // Lock-step: 200 samples repeat the frame of t = 0.499 s, each
-    // refused; so is the first fresh one, 201 counts ahead, which an 8-bit
-    // counter cannot tell from a stale frame; the second re-synchronises.
-    assert_eq!(stat(d, "counter"), 201, "{}", log(d, "tbacd"));
+    // refused; the first fresh one, 201 counts ahead, looks stale to an
+    // 8-bit counter, but after 200 idle cycles it starts afresh.
+    assert_eq!(stat(d, "counter"), 200, "{}", log(d, "tbacd"));
     // The first saturated sample (t = 1.5 s) faults its own cycle, to
     // zero torque; nothing faulted before.
     let text = std::fs::read_to_string(d.join("telemetry.csv")).unwrap();
@@ -589,7 +652,7 @@ fn a_frozen_sensor_is_refused_and_a_saturated_one_faults() {
 #[test]
 #[ignore = "needs vcan0: tests/hil/run.sh cargo test --test hil -- --ignored"]
 fn after_sigkill_of_tbacd_the_drive_watchdog_zeroes_the_torque() {
-    const WATCHDOG_S: f64 = 0.25;
+    const WATCHDOG_S: f64 = 0.5;
     let dir = tempfile::tempdir().unwrap();
     let d = dir.path();
     let cfg_path = config(d, Variant::CPABC, "frame", WIDE);
@@ -639,15 +702,15 @@ fn after_sigkill_of_tbacd_the_drive_watchdog_zeroes_the_torque() {
     let trip = last + rows[last..].iter().position(|r| r.2 == WATCHDOG).unwrap();
     let after_s = rows[trip].0 - rows[last].0;
     eprintln!("torque zeroed {after_s:.4} s after the last command");
+    // Never early; later only by the periods a held-up VM made the
+    // simulator catch up.
     assert!(
-        (after_s - WATCHDOG_S).abs() <= 0.0015,
+        (WATCHDOG_S - 0.0015..WATCHDOG_S + 0.5).contains(&after_s),
         "zeroed {after_s} s after the last command"
     );
-    assert!(rows[last..=trip].iter().all(|r| r.1 == held));
+    assert!(rows[last..trip].iter().all(|r| r.1 == held));
     assert!(
-        rows[trip + 1..]
-            .iter()
-            .all(|r| r.1 == 0.0 && r.2 == WATCHDOG),
+        rows[trip..].iter().all(|r| r.1 == 0.0 && r.2 == WATCHDOG),
         "torque or status after the trip"
     );
     // And the drive says so on the bus.

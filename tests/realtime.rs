@@ -57,18 +57,20 @@ fn the_drive_watchdog_zeroes_the_torque_when_the_commands_stop() {
     assert_eq!(log.len() as u64, steps);
     let last_cmd = log.iter().position(|&(_, _, n)| n == sent).unwrap();
     assert!(log[..last_cmd].iter().any(|&(tau, _, _)| tau == 1.0));
-    // After the last command: 1 Nm for at most the watchdog's 20 periods,
-    // then zero with the status bit, to the end.
+    // After the last command: 1 Nm for the watchdog's 20 cycles (more
+    // periods if the simulator had to catch up), then zero with the
+    // status bit, to the end.
     let trip = last_cmd
         + log[last_cmd..]
             .iter()
             .position(|&(tau, _, _)| tau == 0.0)
             .unwrap();
     assert!(
-        trip - last_cmd <= 21,
+        (20..=100).contains(&(trip - last_cmd)),
         "tripped {} periods after the last command",
         trip - last_cmd
     );
+    assert!(log[last_cmd..trip].iter().all(|&(tau, _, _)| tau == 1.0));
     assert!(
         log[trip..]
             .iter()

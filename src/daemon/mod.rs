@@ -232,6 +232,8 @@ impl JointLoop {
             deadline_missed,
             bus,
         );
+        self.encoder_seq.tick();
+        self.force_seq.tick();
         if let Some((e, _)) = enc {
             self.last_q = e.position_rad;
         }

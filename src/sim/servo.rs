@@ -13,7 +13,7 @@
 //! watchdog: armed by the first valid command, it zeroes the torque once
 //! no valid command has come for `drive.watchdog_s`, and reports that in
 //! bit 0 of the encoder frame's status ([`WATCHDOG`]) until commands come
-//! again. The force sensor obeys the scenario's `sensor_fault` events:
+//! again; it counts the cycles the drive served. The force sensor obeys the scenario's `sensor_fault` events:
 //! drift and saturation are values (the [`World`] measures them), freeze
 //! repeats the last force frame, counter included, and silence sends none.
 
@@ -103,7 +103,7 @@ impl Servo {
     }
 
     fn tripped(&self) -> bool {
-        matches!((self.idle_periods, self.watchdog_periods), (Some(i), Some(w)) if i >= w)
+        matches!((self.idle_periods, self.watchdog_periods), (Some(i), Some(w)) if i > w)
     }
 
     /// The current measurement as frames: force A, force B (split
@@ -164,6 +164,13 @@ impl Servo {
     pub fn advance(&mut self) {
         let tau = if self.tripped() { 0.0 } else { self.held_nm };
         self.world.advance(tau);
+    }
+
+    /// One cycle of the drive's own clock has passed: ages the watchdog.
+    /// Counted in the cycles the drive served, so a simulator held up by
+    /// its machine does not trip its own watchdog on the periods it
+    /// catches up.
+    pub fn watchdog_tick(&mut self) {
         self.idle_periods = self.idle_periods.map(|i| i.saturating_add(1));
     }
 
@@ -234,6 +241,7 @@ impl Servo {
                     let _ = self.receive(&f);
                 }
             }
+            self.watchdog_tick();
             let due = (start.elapsed().as_secs_f64() / self.world.period_s()).floor() as u64;
             while applied < due.min(steps) {
                 self.advance();
@@ -290,21 +298,25 @@ mod tests {
         let mut s = servo("");
         // Not armed: no command yet is not a trip.
         for _ in 0..20 {
+            s.watchdog_tick();
             s.advance();
         }
         assert_eq!(encoder_status(&mut s), 0);
         let f = command(&s, 2.0, 1);
         assert!(matches!(s.receive(&f), Some(Ok(_))));
         for k in 1..=5 {
+            s.watchdog_tick();
             s.advance();
             assert_eq!(s.world().truth().tau_applied, 2.0, "period {k}");
         }
-        // 5 ms without a valid command: tripped. A repeated counter is
-        // not a command.
+        // Held for the 5 ms; one cycle more without a valid command:
+        // tripped. A repeated counter is not a command.
         assert!(matches!(
             s.receive(&f),
             Some(Err(WireError::Repeated { .. }))
         ));
+        assert_eq!(encoder_status(&mut s), 0);
+        s.watchdog_tick();
         assert_eq!(encoder_status(&mut s), WATCHDOG);
         s.advance();
         assert_eq!(s.world().truth().tau_applied, 0.0);

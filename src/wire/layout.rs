@@ -549,19 +549,19 @@ impl Layouts {
 ///
 /// After a silence or a freeze longer than half the range, a counter can
 /// no longer tell a new frame from an old one: the sensor's first fresh
-/// frame looks stale. As AUTOSAR's E2E receivers do, the sequence then
-/// re-synchronises on consecutive frames: a stale-looking frame whose
-/// counter is one past the previous stale-looking frame is accepted (the
-/// frames lost in between are unknown, reported as 0). So the first
-/// frame after such a gap is refused and the second starts the sequence
-/// afresh. The price: two consecutive old frames replayed in order pass
-/// the counter check; the monitor's plausibility checks (position jump,
-/// range) still apply to them.
+/// frame looks stale. So once no frame has been accepted for more than
+/// half the range of cycles ([`Sequence::tick`]), a stale-looking frame is
+/// accepted and starts the sequence afresh (the frames lost are unknown,
+/// reported as 0); a repeat of the last counter never is. While the
+/// stream is alive, a stale-looking frame is always refused: a replay,
+/// however late, cannot pass. What can: a frame recorded before a long
+/// silence of the real sensor and replayed after it; the monitor's
+/// plausibility checks (position jump, range) still apply to it.
 #[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
 pub struct Sequence {
     last: Option<u64>,
-    /// The last stale-looking counter, a candidate to re-synchronise on.
-    stale: Option<u64>,
+    /// Cycles since the last accepted frame.
+    idle: u64,
 }
 
 impl Sequence {
@@ -569,25 +569,30 @@ impl Sequence {
     /// lost since the last one.
     pub fn accept(&mut self, id: FrameId, counter: u64, bits: u8) -> Result<u64, WireError> {
         let modulus = 1u128 << bits.clamp(1, 64);
-        let next = |c: u64| ((u128::from(c) + 1) % modulus) as u64;
-        let Some(last) = self.last else {
-            (self.last, self.stale) = (Some(counter), None);
-            return Ok(0);
-        };
-        let ahead = ((u128::from(counter) + modulus - u128::from(last) % modulus) % modulus) as u64;
-        if ahead == 0 {
-            return Err(WireError::Repeated { id, counter });
-        }
-        if u128::from(ahead) > modulus / 2 {
-            if self.stale.map(next) == Some(counter) {
-                (self.last, self.stale) = (Some(counter), None);
-                return Ok(0);
+        let lost = match self.last {
+            None => 0,
+            Some(last) => {
+                let ahead =
+                    ((u128::from(counter) + modulus - u128::from(last) % modulus) % modulus) as u64;
+                if ahead == 0 {
+                    return Err(WireError::Repeated { id, counter });
+                }
+                if u128::from(ahead) <= modulus / 2 {
+                    ahead - 1
+                } else if u128::from(self.idle) > modulus / 2 {
+                    0
+                } else {
+                    return Err(WireError::Stale { id, counter, last });
+                }
             }
-            self.stale = Some(counter);
-            return Err(WireError::Stale { id, counter, last });
-        }
-        (self.last, self.stale) = (Some(counter), None);
-        Ok(ahead - 1)
+        };
+        (self.last, self.idle) = (Some(counter), 0);
+        Ok(lost)
+    }
+
+    /// One control cycle has passed.
+    pub fn tick(&mut self) {
+        self.idle = self.idle.saturating_add(1);
     }
 
     /// Forgets the last counter (after a fault reset).
@@ -622,21 +627,22 @@ mod tests {
         );
         s.reset();
         assert_eq!(s.accept(id, 1, 8), Ok(0));
-        // Back after 200 frames: the first looks stale, the next one
-        // re-synchronises; an isolated stale frame does not.
-        assert!(matches!(s.accept(id, 200, 8), Err(WireError::Stale { .. })));
-        assert!(matches!(s.accept(id, 202, 8), Err(WireError::Stale { .. })));
-        assert_eq!(s.accept(id, 203, 8), Ok(0));
-        assert_eq!(s.accept(id, 204, 8), Ok(0));
+        // A late frame is stale while the stream is alive, however long
+        // it lasts; after more than 128 idle cycles a stale-looking frame
+        // starts afresh, a repeat never.
+        for _ in 0..128 {
+            s.tick();
+            assert!(matches!(s.accept(id, 200, 8), Err(WireError::Stale { .. })));
+        }
+        s.tick();
         assert!(matches!(
-            s.accept(id, 204, 8),
+            s.accept(id, 1, 8),
             Err(WireError::Repeated { .. })
         ));
-        // And across the wrap.
-        let mut s = Sequence::default();
-        assert_eq!(s.accept(id, 100, 8), Ok(0));
-        assert!(matches!(s.accept(id, 255, 8), Err(WireError::Stale { .. })));
-        assert_eq!(s.accept(id, 0, 8), Ok(0));
+        assert_eq!(s.accept(id, 200, 8), Ok(0));
+        assert_eq!(s.accept(id, 201, 8), Ok(0));
+        s.tick();
+        assert!(matches!(s.accept(id, 100, 8), Err(WireError::Stale { .. })));
     }
 
     #[test]
