@@ -72,6 +72,22 @@ impl SocketCan {
         };
         Ok(SocketCan { socket })
     }
+
+    /// Sets the socket's receive buffer to `bytes`: past the system's
+    /// limit where the process may (CAP_NET_ADMIN), else up to it. For a
+    /// reader that must not drop frames while it is held up, such as a
+    /// test's monitor in a busy VM; the kernel's default holds a few
+    /// hundred frames.
+    pub fn set_receive_buffer(&self, bytes: usize) -> Result<(), std::io::Error> {
+        use nix::sys::socket::{setsockopt, sockopt};
+        let fd: &dyn std::os::fd::AsFd = match &self.socket {
+            Raw::Classic(s) => s,
+            Raw::Fd(s) => s,
+        };
+        setsockopt(&fd.as_fd(), sockopt::RcvBufForce, &bytes)
+            .or_else(|_| setsockopt(&fd.as_fd(), sockopt::RcvBuf, &bytes))
+            .map_err(std::io::Error::from)
+    }
 }
 
 fn id_of(frame: &Frame) -> Option<Id> {

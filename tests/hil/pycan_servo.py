@@ -81,6 +81,8 @@ try:
             m = bus.recv(timeout=args.timeout_s)
             if m is None:
                 sys.exit(f"pycan_servo: no torque command after period {k}")
+            if m.arbitration_id != torque_msg.frame_id or len(m.data) != torque_msg.length:
+                continue  # not a command (e.g. queued before the filter was set)
             cmd = torque_msg.decode(m.data, decode_choices=False)
             if cmd["TorqueCounter"] != last_counter:  # a drive ignores repeats
                 last_counter = cmd["TorqueCounter"]
