@@ -229,19 +229,39 @@ fn stat(dir: &Path, name: &str) -> u64 {
         .unwrap()
 }
 
+/// The numbers of a CSV file with a header, row by row.
+fn csv_rows(path: &Path) -> Vec<Vec<f64>> {
+    std::fs::read_to_string(path)
+        .unwrap_or_else(|e| panic!("{}: {e}", path.display()))
+        .lines()
+        .skip(1)
+        .map(|l| l.split(',').map(|x| x.parse().unwrap()).collect())
+        .collect()
+}
+
 /// The telemetry rows from the first cycle in state running: (qs, qx, tau, f).
 fn telemetry(dir: &Path) -> Vec<[f64; 4]> {
-    let text = std::fs::read_to_string(dir.join("telemetry.csv")).unwrap();
-    text.lines()
-        .skip(1)
-        .map(|l| {
-            l.split(',')
-                .map(|x| x.parse::<f64>().unwrap())
-                .collect::<Vec<_>>()
-        })
+    csv_rows(&dir.join("telemetry.csv"))
+        .into_iter()
         .skip_while(|v| v[8] != f64::from(DaemonState::Running as u8))
         .map(|v| [v[1], v[2], v[3], v[4]])
         .collect()
+}
+
+/// Runs one of the Python scripts of tests/hil with `args`; its output.
+fn python(script: &str, args: &[&Path]) -> String {
+    let out = Command::new("python3")
+        .arg(Path::new(ROOT).join("tests/hil").join(script))
+        .args(args)
+        .output()
+        .unwrap_or_else(|e| panic!("python3 (with cantools and python-can) is needed: {e}"));
+    let text = String::from_utf8_lossy(&out.stdout).into_owned();
+    assert!(
+        out.status.success(),
+        "{script}: {text}{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    text
 }
 
 /// The daemon's telemetry equals the offline `tbac sim` run of the same
@@ -378,19 +398,11 @@ fn lockstep_runs_over_vcan_equal_the_offline_simulation() {
                 // The bus, decoded by cantools with the shipped DBC, is
                 // what the daemon recorded.
                 let d = dir.path();
-                let out = Command::new("python3")
-                    .arg(Path::new(ROOT).join("tests/hil/candump_vs_telemetry.py"))
-                    .arg(d.join("candump.log"))
-                    .arg(d.join("telemetry.csv"))
-                    .output()
-                    .unwrap_or_else(|e| panic!("python3 (with cantools) is needed: {e}"));
-                let text = String::from_utf8_lossy(&out.stdout);
-                eprintln!("candump vs telemetry: {text}");
-                assert!(
-                    out.status.success(),
-                    "{text}{}",
-                    String::from_utf8_lossy(&out.stderr)
+                let text = python(
+                    "candump_vs_telemetry.py",
+                    &[&d.join("candump.log"), &d.join("telemetry.csv")],
                 );
+                eprintln!("candump vs telemetry: {text}");
             }
         }
     }
@@ -407,24 +419,9 @@ fn a_python_can_servo_gets_the_torques_of_the_pure_controller() {
     let cfg_path = config(d, Variant::CPABC, "frame", WIDE);
     let daemon = tbacd(d, &cfg_path);
     let csv = d.join("pycan.csv");
-    let out = Command::new("python3")
-        .arg(Path::new(ROOT).join("tests/hil/pycan_servo.py"))
-        .arg(&csv)
-        .output()
-        .unwrap_or_else(|e| panic!("python3 (with python-can and cantools) is needed: {e}"));
-    assert!(
-        out.status.success(),
-        "{}{}",
-        String::from_utf8_lossy(&out.stdout),
-        String::from_utf8_lossy(&out.stderr)
-    );
+    python("pycan_servo.py", &[&csv]);
     terminate(daemon, d);
-    let text = std::fs::read_to_string(&csv).unwrap();
-    let rows: Vec<Vec<f64>> = text
-        .lines()
-        .skip(1)
-        .map(|l| l.split(',').map(|x| x.parse().unwrap()).collect())
-        .collect();
+    let rows = csv_rows(&csv);
     let input: String = std::iter::once("qs,f,fd".to_owned())
         .chain(
             rows.iter()
@@ -668,12 +665,7 @@ fn a_frozen_sensor_is_refused_and_a_saturated_one_faults() {
     assert_eq!(stat(d, "counter"), 200, "{}", log(d, "tbacd"));
     // The first saturated sample (t = 1.5 s) faults its own cycle, to
     // zero torque; nothing faulted before.
-    let text = std::fs::read_to_string(d.join("telemetry.csv")).unwrap();
-    let rows: Vec<Vec<f64>> = text
-        .lines()
-        .skip(1)
-        .map(|l| l.split(',').map(|x| x.parse().unwrap()).collect())
-        .collect();
+    let rows = csv_rows(&d.join("telemetry.csv"));
     let fault = rows
         .iter()
         .find(|r| r[8] == f64::from(DaemonState::Fault as u8))
@@ -715,19 +707,9 @@ fn after_sigkill_of_tbacd_the_drive_watchdog_zeroes_the_torque() {
     assert!(status.success(), "tbac-sim: {}", log(d, "sim"));
 
     // The drive's own record: (t, tau_applied, status, commands).
-    let rows: Vec<(f64, f64, u64, u64)> = std::fs::read_to_string(d.join("sim.csv"))
-        .unwrap()
-        .lines()
-        .skip(1)
-        .map(|l| {
-            let v: Vec<&str> = l.split(',').collect();
-            (
-                v[0].parse().unwrap(),
-                v[5].parse().unwrap(),
-                v[7].parse().unwrap(),
-                v[8].parse().unwrap(),
-            )
-        })
+    let rows: Vec<(f64, f64, u64, u64)> = csv_rows(&d.join("sim.csv"))
+        .iter()
+        .map(|v| (v[0], v[5], v[7] as u64, v[8] as u64))
         .collect();
     let text = log(d, "tbacd");
     assert!(!text.contains("fault:"), "not running when killed: {text}");
