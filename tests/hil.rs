@@ -324,14 +324,18 @@ fn candump(dir: &Path) -> Proc {
 }
 
 /// One lock-step run of `scen` with `variant`, `during` running beside it
-/// on the bus until the simulator is done; checks the run against the
-/// offline simulation, every torque on the bus against the hard limits
-/// and the last one (after SIGTERM) for zero. Returns the directory.
+/// with a socket receiving `side_ids` (open before the simulator starts)
+/// and a flag set once the simulator is done; the daemon is stopped only
+/// after `during` has returned and the daemon has had time to read what
+/// it sent. Checks the run against the offline simulation, every torque
+/// on the bus against the hard limits and the last one (after SIGTERM)
+/// for zero. Returns the directory.
 fn lockstep(
     scen: &Path,
     variant: Variant,
     capture: bool,
-    during: impl FnOnce(&AtomicBool) + Send,
+    side_ids: &[FrameId],
+    during: impl FnOnce(SocketCan, &AtomicBool) + Send,
 ) -> tempfile::TempDir {
     let dir = tempfile::tempdir().unwrap();
     let d = dir.path();
@@ -352,12 +356,14 @@ fn lockstep(
             frames.extend(drain(&mut sniffer, Duration::from_millis(300)));
             frames
         });
-        s.spawn(|| during(&done));
+        let side = socket(side_ids);
+        let beside = s.spawn(|| during(side, &done));
         let sim = tbac_sim(d, &cfg_path, scen, "lockstep");
         let status = wait(sim, Duration::from_secs(300), "tbac-sim");
-        // What `during` sent must reach the daemon before it stops.
-        std::thread::sleep(Duration::from_millis(200));
         done.store(true, Ordering::Release);
+        beside.join().unwrap();
+        // What `during` sent must reach the daemon before it stops.
+        std::thread::sleep(Duration::from_millis(300));
         assert!(status.success(), "tbac-sim: {}", log(d, "sim"));
         terminate(daemon, d);
         over.store(true, Ordering::Release);
@@ -393,7 +399,7 @@ fn lockstep_runs_over_vcan_equal_the_offline_simulation() {
     for exp in ["exp1", "exp3"] {
         for v in [Variant::CO, Variant::CP, Variant::CPB, Variant::CPABC] {
             let capture = exp == "exp1" && v == Variant::CPABC;
-            let dir = lockstep(&scenario(exp), v, capture, |_| {});
+            let dir = lockstep(&scenario(exp), v, capture, &[], |_, _| {});
             if capture {
                 // The bus, decoded by cantools with the shipped DBC, is
                 // what the daemon recorded.
@@ -462,30 +468,42 @@ fn garbage_short_and_replayed_frames_are_counted_and_never_acted_on() {
     let layouts = Layouts::default_fd();
     let ids = [layouts.encoder.msg.id, layouts.force.a.msg.id];
     let (mut replayed, mut short, mut garbage) = (0u64, 0u64, 0u64);
-    let dir = lockstep(&scenario("exp3"), Variant::CPABC, false, |done| {
-        // For every sample the simulator sends: the same frame again, its
-        // first 8 bytes, and 16 bytes of 0xFF (NaN values).
-        let mut bus = socket(&ids);
-        while !done.load(Ordering::Acquire) {
-            let Ok(Some(Event::Frame(f))) = bus.recv(Duration::from_millis(20)) else {
-                continue;
-            };
-            let bad = [
-                f,
-                Frame::new(f.id, &f.payload()[..8]).unwrap(),
-                Frame::new(f.id, &[0xFF; 16]).unwrap(),
-            ];
-            for (frame, n) in bad.iter().zip([&mut replayed, &mut short, &mut garbage]) {
-                while bus.send(frame).is_err() {
-                    std::thread::yield_now();
+    let dir = lockstep(
+        &scenario("exp3"),
+        Variant::CPABC,
+        false,
+        &ids,
+        |mut bus, done| {
+            // For every sample the simulator sends: the same frame again, its
+            // first 8 bytes, and 16 bytes of 0xFF (NaN values); until it is
+            // done and every sample has had its copies.
+            loop {
+                let Ok(Some(Event::Frame(f))) = bus.recv(Duration::from_millis(50)) else {
+                    if done.load(Ordering::Acquire) {
+                        break;
+                    }
+                    continue;
+                };
+                let bad = [
+                    f,
+                    Frame::new(f.id, &f.payload()[..8]).unwrap(),
+                    Frame::new(f.id, &[0xFF; 16]).unwrap(),
+                ];
+                for (frame, n) in bad.iter().zip([&mut replayed, &mut short, &mut garbage]) {
+                    while bus.send(frame).is_err() {
+                        std::thread::yield_now();
+                    }
+                    *n += 1;
                 }
-                *n += 1;
             }
-        }
-    });
+        },
+    );
     let d = dir.path();
     eprintln!("injected {replayed} replayed, {short} short, {garbage} garbage frames");
-    assert!(replayed > 10_000, "{replayed}");
+    assert!(
+        replayed >= 16_000,
+        "a copy of each sample of the 8000 periods: {replayed}"
+    );
     assert_eq!(stat(d, "counter"), replayed, "{}", log(d, "tbacd"));
     assert_eq!(stat(d, "length"), short);
     assert_eq!(stat(d, "value"), garbage);
@@ -496,21 +514,26 @@ fn garbage_short_and_replayed_frames_are_counted_and_never_acted_on() {
 #[ignore = "needs vcan0: tests/hil/run.sh cargo test --test hil -- --ignored"]
 fn a_flood_of_foreign_ids_leaves_the_loop_alone() {
     let mut flooded = 0u64;
-    let dir = lockstep(&scenario("exp3"), Variant::CPABC, false, |done| {
-        // Every other id the default layout leaves free, as fast as the
-        // bus takes them.
-        let mut bus = socket(&[]);
-        let mut id = 0x200;
-        while !done.load(Ordering::Acquire) {
-            let f = Frame::new(FrameId::standard(id), &flooded.to_le_bytes()).unwrap();
-            if bus.send(&f).is_ok() {
-                flooded += 1;
-                id = if id >= 0x7FF { 0x200 } else { id + 1 };
-            } else {
-                std::thread::yield_now();
+    let dir = lockstep(
+        &scenario("exp3"),
+        Variant::CPABC,
+        false,
+        &[],
+        |mut bus, done| {
+            // Every other id the default layout leaves free, as fast as the
+            // bus takes them.
+            let mut id = 0x200;
+            while !done.load(Ordering::Acquire) {
+                let f = Frame::new(FrameId::standard(id), &flooded.to_le_bytes()).unwrap();
+                if bus.send(&f).is_ok() {
+                    flooded += 1;
+                    id = if id >= 0x7FF { 0x200 } else { id + 1 };
+                } else {
+                    std::thread::yield_now();
+                }
             }
-        }
-    });
+        },
+    );
     let d = dir.path();
     eprintln!("flooded {flooded} frames; tbacd: {}", log(d, "tbacd"));
     assert!(flooded > 10_000, "{flooded}");
