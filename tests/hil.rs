@@ -500,9 +500,9 @@ fn garbage_short_and_replayed_frames_are_counted_and_never_acted_on() {
     );
     let d = dir.path();
     eprintln!("injected {replayed} replayed, {short} short, {garbage} garbage frames");
-    assert!(
-        replayed >= 16_000,
-        "a copy of each sample of the 8000 periods: {replayed}"
+    assert_eq!(
+        replayed, 16_000,
+        "a copy of each sample of the 8000 periods"
     );
     assert_eq!(stat(d, "counter"), replayed, "{}", log(d, "tbacd"));
     assert_eq!(stat(d, "length"), short);

@@ -1,7 +1,8 @@
 //! The bus over a SocketCAN interface (`can0`, `vcan0`), through the
 //! `socketcan` crate: a CAN FD or classic raw socket whose kernel filters
-//! pass exactly the identifiers in use, with error frames switched on so
-//! that bus-off and error-passive arrive as [`BusFault`]s.
+//! pass exactly the identifiers in use (nothing from before they were set
+//! is kept), with error frames switched on so that bus-off and
+//! error-passive arrive as [`BusFault`]s.
 
 use super::{Bus, BusError, Event};
 use crate::safety::BusFault;
@@ -59,15 +60,19 @@ impl SocketCan {
                 }
             })
             .collect();
+        // The socket is bound (and receiving everything) before the
+        // filters are set: what it queued in between is discarded.
         let socket = if fd {
             let s = CanFdSocket::open(interface)?;
             s.set_filters(&filters)?;
             s.set_error_filter(CAN_ERR_MASK_ALL)?;
+            while s.read_frame_timeout(Duration::ZERO).is_ok() {}
             Raw::Fd(s)
         } else {
             let s = CanSocket::open(interface)?;
             s.set_filters(&filters)?;
             s.set_error_filter(CAN_ERR_MASK_ALL)?;
+            while s.read_frame_timeout(Duration::ZERO).is_ok() {}
             Raw::Classic(s)
         };
         Ok(SocketCan { socket })
