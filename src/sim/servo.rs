@@ -172,6 +172,9 @@ impl Servo {
     /// catches up.
     pub fn watchdog_tick(&mut self) {
         self.idle_periods = self.idle_periods.map(|i| i.saturating_add(1));
+        // A controller restarted after a long silence starts its counter
+        // anew: see [`Sequence`].
+        self.commands.tick();
     }
 
     /// Lock-step: sends each measurement and waits (at most `timeout`) for
@@ -326,6 +329,17 @@ mod tests {
         s.advance();
         assert_eq!(s.world().truth().tau_applied, 1.0);
         assert_eq!(s.received(), 2);
+        // A restarted controller, counting from 1 again: refused at first
+        // (it looks stale), accepted once the drive has been idle for
+        // more than half the counter's range.
+        assert!(matches!(
+            s.receive(&command(&s, 3.0, 1)),
+            Some(Err(WireError::Stale { .. }))
+        ));
+        for _ in 0..129 {
+            s.watchdog_tick();
+        }
+        assert!(matches!(s.receive(&command(&s, 3.0, 1)), Some(Ok(_))));
     }
 
     #[test]
