@@ -190,9 +190,8 @@ impl Servo {
         let steps = self.world.steps();
         let mut applied = 0;
         while applied < steps {
-            for f in self.measurement()?.into_iter().flatten() {
-                bus.send(&f)?;
-            }
+            // In lock-step a dropped sample would stall the run: none is.
+            self.send_measurement(bus, false)?;
             loop {
                 match bus.recv(timeout)? {
                     // A refused or foreign frame: the drive ignores it.
@@ -229,7 +228,7 @@ impl Servo {
         let period = Duration::from_secs_f64(self.world.period_s());
         let start = Instant::now();
         let mut applied = 0u64;
-        self.send_measurement(bus)?;
+        self.send_measurement(bus, true)?;
         while applied < steps {
             let next =
                 start + period.saturating_mul(u32::try_from(applied + 1).unwrap_or(u32::MAX));
@@ -251,15 +250,24 @@ impl Servo {
                 each(self);
                 applied += 1;
             }
-            self.send_measurement(bus)?;
+            self.send_measurement(bus, true)?;
         }
         Ok(applied)
     }
 
-    fn send_measurement(&mut self, bus: &mut impl Bus) -> Result<(), ServeError> {
+    /// Sends the current measurement; with `drop_when_full`, a frame the
+    /// bus has no room for is dropped (a sensor sampling on its own clock
+    /// does not wait), else every send error ends the run.
+    fn send_measurement(
+        &mut self,
+        bus: &mut impl Bus,
+        drop_when_full: bool,
+    ) -> Result<(), ServeError> {
         for f in self.measurement()?.into_iter().flatten() {
             match bus.send(&f) {
-                Err(e) if e.kind() == ErrorKind::Fatal => return Err(e.into()),
+                Err(e) if e.kind() == ErrorKind::Fatal || !drop_when_full => {
+                    return Err(e.into());
+                }
                 _ => {}
             }
         }
