@@ -143,6 +143,13 @@ fn other_realtime_and_safety_rules() {
     );
     refused("interface = \"can0\"", "interface = \"\"", "bus.interface");
     refused("fd = true", "fd = false", "needs bus.fd = true");
+    for bytes in ["100", "2147483648"] {
+        refused(
+            "# receive_buffer_bytes = 1048576",
+            &format!("receive_buffer_bytes = {bytes}"),
+            &format!("bus.receive_buffer_bytes = {bytes}"),
+        );
+    }
     refused("level = \"info\"", "level = \"loud\"", "logging.level");
 }
 

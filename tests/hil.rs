@@ -670,7 +670,10 @@ fn a_silent_sensor_faults_within_the_staleness_bound_and_stays_latched() {
 fn a_frozen_sensor_is_refused_and_a_saturated_one_faults() {
     let dir = tempfile::tempdir().unwrap();
     let d = dir.path();
-    let cfg_path = config(d, Variant::CPABC, "frame", WIDE);
+    // The frozen samples leave the force stale for 200 cycles and for
+    // every watchdog tick a slow VM adds between them (thousands when the
+    // host is busy): staleness, tested on its own, is kept out of the way.
+    let cfg_path = config(d, Variant::CPABC, "frame", [WIDE[0], 1_000_000]);
     let scen = holding(
         d,
         2.0,
@@ -695,8 +698,9 @@ fn a_frozen_sensor_is_refused_and_a_saturated_one_faults() {
         .unwrap();
     assert!(
         (fault[0] - 1.5).abs() < 1e-9,
-        "faulted at t = {} s",
-        fault[0]
+        "faulted at t = {} s: {fault:?}: {}",
+        fault[0],
+        log(d, "tbacd")
     );
     assert_eq!((fault[3], fault[9]), (0.0, 9.0), "{fault:?}");
     assert!(log(d, "tbacd").contains("saturat"));
@@ -735,7 +739,17 @@ fn after_sigkill_of_tbacd_the_drive_watchdog_zeroes_the_torque() {
         .map(|v| (v[0], v[5], v[7] as u64, v[8] as u64))
         .collect();
     let text = log(d, "tbacd");
-    assert!(!text.contains("fault:"), "not running when killed: {text}");
+    if text.contains("fault:") {
+        // What the drive saw before it tripped, every 25 periods.
+        let trip = rows.iter().position(|r| r.2 == WATCHDOG).unwrap_or(0);
+        let before: Vec<_> = rows[trip.saturating_sub(700)..=trip]
+            .iter()
+            .step_by(25)
+            .collect();
+        panic!(
+            "not running when killed: {text}; the drive's (t, tau, status, commands): {before:?}"
+        );
+    }
     let commands = rows.last().unwrap().3;
     let last = rows.iter().position(|r| r.3 == commands).unwrap();
     let held = rows[last].1;

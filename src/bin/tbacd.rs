@@ -130,6 +130,18 @@ fn run(path: &Path, dry_run: bool) -> anyhow::Result<()> {
             .with_context(|| format!("cannot open {}", config.interface))
     };
     let bus = open()?;
+    if let Some(asked) = config.receive_buffer_bytes {
+        let got = bus
+            .set_receive_buffer(asked)
+            .context("setting bus.receive_buffer_bytes")?;
+        if got < asked {
+            tracing::warn!(
+                "receive buffer: {got} bytes, not the {asked} asked (without CAP_NET_ADMIN the kernel caps it at net.core.rmem_max)"
+            );
+        } else {
+            tracing::info!("receive buffer: {got} bytes");
+        }
+    }
     // A second socket, only for the panic path: whatever the loop was doing,
     // a panic leaves zero torque on the bus.
     let zeros = zero_frames(&config)?;
@@ -347,9 +359,17 @@ fn reload_config(path: &Path, running: &DaemonConfig) -> Option<u32> {
     rest.warnings.clone_from(&running.warnings);
     if rest != *running {
         let mut differs = Vec::new();
-        if (&rest.interface, rest.fd, rest.receive_timeout_s)
-            != (&running.interface, running.fd, running.receive_timeout_s)
-        {
+        if (
+            &rest.interface,
+            rest.fd,
+            rest.receive_timeout_s,
+            rest.receive_buffer_bytes,
+        ) != (
+            &running.interface,
+            running.fd,
+            running.receive_timeout_s,
+            running.receive_buffer_bytes,
+        ) {
             differs.push("[bus]");
         }
         if (

@@ -79,18 +79,21 @@ impl SocketCan {
     }
 
     /// Sets the socket's receive buffer to `bytes`: past the system's
-    /// limit where the process may (CAP_NET_ADMIN), else up to it. For a
-    /// reader that must not drop frames while it is held up, such as a
-    /// test's monitor in a busy VM; the kernel's default holds a few
-    /// hundred frames.
-    pub fn set_receive_buffer(&self, bytes: usize) -> Result<(), std::io::Error> {
-        use nix::sys::socket::{setsockopt, sockopt};
+    /// limit where the process may (CAP_NET_ADMIN), else up to it; returns
+    /// the size it took (the kernel reports twice that, its bookkeeping
+    /// included). For a reader that must not drop frames while it is held
+    /// up: the kernel's default holds a few hundred frames, and a full
+    /// queue drops the newest.
+    pub fn set_receive_buffer(&self, bytes: usize) -> Result<usize, std::io::Error> {
+        use nix::sys::socket::{getsockopt, setsockopt, sockopt};
         let fd: &dyn std::os::fd::AsFd = match &self.socket {
             Raw::Classic(s) => s,
             Raw::Fd(s) => s,
         };
         setsockopt(&fd.as_fd(), sockopt::RcvBufForce, &bytes)
             .or_else(|_| setsockopt(&fd.as_fd(), sockopt::RcvBuf, &bytes))
+            .and_then(|()| getsockopt(&fd.as_fd(), sockopt::RcvBuf))
+            .map(|doubled| doubled / 2)
             .map_err(std::io::Error::from)
     }
 }

@@ -69,6 +69,10 @@ pub struct RawBus {
     pub fd: bool,
     /// Longest wait for one frame in a receive call [s].
     pub receive_timeout_s: f64,
+    /// The receive socket's buffer [bytes]; the kernel's default when
+    /// absent.
+    #[serde(default)]
+    pub receive_buffer_bytes: Option<u64>,
 }
 
 /// `[realtime]`.
@@ -338,6 +342,8 @@ pub struct DaemonConfig {
     pub fd: bool,
     /// [s].
     pub receive_timeout_s: f64,
+    /// [bytes]; `None`: the kernel's default.
+    pub receive_buffer_bytes: Option<usize>,
     /// [s].
     pub period_s: f64,
     /// Trigger.
@@ -376,6 +382,11 @@ impl Problems {
     }
 }
 
+/// Bounds of `bus.receive_buffer_bytes`: the kernel's minimum socket
+/// buffer, and 1 GiB (the kernel keeps twice the size in an int).
+const RECEIVE_BUFFER_MIN: u64 = 4096;
+const RECEIVE_BUFFER_MAX: u64 = 1 << 30;
+
 /// Valid CAN FD payload lengths.
 const FD_LENGTHS: [u8; 15] = [0, 1, 2, 3, 4, 5, 6, 7, 8, 12, 16, 20, 24, 32, 48];
 
@@ -403,6 +414,15 @@ impl RawDaemon {
             b.receive_timeout_s,
             "must be > 0 [s]",
         );
+        let receive_buffer_bytes = b.receive_buffer_bytes.map(|n| {
+            p.check(
+                (RECEIVE_BUFFER_MIN..=RECEIVE_BUFFER_MAX).contains(&n),
+                "bus.receive_buffer_bytes",
+                n,
+                &format!("must be {RECEIVE_BUFFER_MIN} … {RECEIVE_BUFFER_MAX} [bytes]"),
+            );
+            usize::try_from(n).unwrap_or(usize::MAX)
+        });
 
         let r = &self.realtime;
         p.check(
@@ -583,6 +603,7 @@ impl RawDaemon {
             interface: b.interface.clone(),
             fd: b.fd,
             receive_timeout_s: b.receive_timeout_s,
+            receive_buffer_bytes,
             period_s: r.period_s,
             trigger,
             priority: r.priority,
@@ -937,10 +958,12 @@ impl fmt::Display for DaemonConfig {
     fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
         writeln!(
             f,
-            "bus: {} ({}), receive timeout {} s",
+            "bus: {} ({}), receive timeout {} s, receive buffer {}",
             self.interface,
             if self.fd { "CAN FD" } else { "classic CAN" },
-            self.receive_timeout_s
+            self.receive_timeout_s,
+            self.receive_buffer_bytes
+                .map_or("the kernel's default".to_owned(), |n| format!("{n} bytes"))
         )?;
         let trigger = match self.trigger {
             Trigger::Timer { sample_deadline_s } => {
