@@ -10,6 +10,7 @@ use std::path::Path;
 use std::sync::atomic::Ordering;
 use std::time::Duration;
 use tbac::bus::{Bus, Event, Loopback, loopback};
+use tbac::config::daemon::TriggerSample;
 use tbac::config::{DaemonConfig, RawDaemon};
 use tbac::daemon::run::{BusLoop, Control, LoopEvent, RunStats};
 use tbac::daemon::{JointLoop, Record};
@@ -122,7 +123,13 @@ fn against_the_loop(
             );
             // A watchdog tick after 50 ms without a trigger: long enough
             // that the script, however slow, never causes one by accident.
-            l.run(&control, Duration::from_millis(50), None).unwrap()
+            l.run(
+                &control,
+                Duration::from_millis(50),
+                TriggerSample::Encoder,
+                None,
+            )
+            .unwrap()
         });
         // A failed assertion must still stop the loop, or the scope hangs.
         let outcome =

@@ -9,6 +9,7 @@ use crossbeam::queue::ArrayQueue;
 use std::path::Path;
 use std::time::Duration;
 use tbac::bus::{Loopback, loopback};
+use tbac::config::daemon::TriggerSample;
 use tbac::config::{DaemonConfig, RawDaemon, load_scenario};
 use tbac::control::Variant;
 use tbac::daemon::run::{BusLoop, Control, RunStats};
@@ -46,8 +47,11 @@ fn against_servo(
     let records = ArrayQueue::new(usize::try_from(steps).unwrap() + 16);
     let control = Control::default();
     let stats = std::thread::scope(|s| {
+        // The servo's end outlives the loop: the loop's last status frame
+        // goes out after the servo has had its last command.
+        let servo_end = &mut servo_end;
         let served =
-            s.spawn(move || servo.serve_lockstep(&mut servo_end, Duration::from_secs(5), |_| {}));
+            s.spawn(move || servo.serve_lockstep(servo_end, Duration::from_secs(5), |_| {}));
         let mut l = BusLoop::new(
             daemon_end,
             vec![JointLoop::new(joint, cfg.period_s)],
@@ -67,7 +71,13 @@ fn run(exp: u32, variant: Variant) -> (Vec<Record>, Vec<tbac::sim::Sample>) {
         load_scenario(&Path::new(ROOT).join(format!("config/scenarios/exp{exp}.toml"))).unwrap();
     let offline = simulate(&cfg.joints[0].gains, &scenario).unwrap();
     let (recs, stats, steps) = against_servo(&cfg, &scenario, |l, control, steps| {
-        l.run(control, Duration::from_secs(5), Some(steps)).unwrap()
+        l.run(
+            control,
+            Duration::from_secs(5),
+            TriggerSample::Encoder,
+            Some(steps),
+        )
+        .unwrap()
     });
     assert_eq!(stats.cycles, steps + 1, "{stats:?}");
     assert_eq!(stats.silent_cycles, 0);

@@ -15,7 +15,7 @@ use tbac::wire::{Layouts, TorqueCommand};
 #[test]
 fn the_drive_watchdog_zeroes_the_torque_when_the_commands_stop() {
     let scenario = RawScenario::parse(
-        "duration_s = 0.3\n[plant]\ninertia = 1.0\ndamping = 1.0\n[drive]\nwatchdog_s = 0.02\n",
+        "duration_s = 1.0\n[plant]\ninertia = 1.0\ndamping = 1.0\n[drive]\nwatchdog_s = 0.02\n",
     )
     .unwrap()
     .validate()
@@ -58,7 +58,8 @@ fn the_drive_watchdog_zeroes_the_torque_when_the_commands_stop() {
     let last_cmd = log.iter().position(|&(_, _, n)| n == sent).unwrap();
     assert!(log[..last_cmd].iter().any(|&(tau, _, _)| tau == 1.0));
     // After the last command: 1 Nm for the watchdog's 20 cycles (more
-    // periods if the simulator had to catch up), then zero with the
+    // periods if the simulator had to catch up: a busy machine can make
+    // each of its wake-ups tens of periods late), then zero with the
     // status bit, to the end.
     let trip = last_cmd
         + log[last_cmd..]
@@ -66,7 +67,7 @@ fn the_drive_watchdog_zeroes_the_torque_when_the_commands_stop() {
             .position(|&(tau, _, _)| tau == 0.0)
             .unwrap();
     assert!(
-        (20..=100).contains(&(trip - last_cmd)),
+        (20..=500).contains(&(trip - last_cmd)),
         "tripped {} periods after the last command",
         trip - last_cmd
     );

@@ -203,7 +203,7 @@ fn run(path: &Path, dry_run: bool) -> anyhow::Result<()> {
             let period = Duration::from_secs_f64(c.period_s);
             let stats = match c.trigger {
                 // A missing trigger becomes a watchdog tick after one period.
-                Trigger::Frame { .. } => l.run(&loop_control, period, None)?,
+                Trigger::Frame { sample } => l.run(&loop_control, period, sample, None)?,
                 Trigger::Timer { sample_deadline_s } => l.run_timer(
                     &loop_control,
                     period,

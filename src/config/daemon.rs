@@ -275,9 +275,18 @@ pub enum Trigger {
     },
     /// The arrival of a sample starts the cycle.
     Frame {
-        /// Which: the encoder's (true) or the force sensor's (false).
-        on_encoder: bool,
+        /// Which sample.
+        sample: TriggerSample,
     },
+}
+
+/// The sample whose arrival starts a cycle in frame mode.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum TriggerSample {
+    /// The encoder's.
+    Encoder,
+    /// The force sensor's (the whole sample, when split over two frames).
+    Force,
 }
 
 /// What the monitor does on a fault.
@@ -457,7 +466,11 @@ impl RawDaemon {
                     "must be \"encoder\" or \"force\"",
                 );
                 Some(Trigger::Frame {
-                    on_encoder: r.trigger_sample == "encoder",
+                    sample: if r.trigger_sample == "force" {
+                        TriggerSample::Force
+                    } else {
+                        TriggerSample::Encoder
+                    },
                 })
             }
             other => {
@@ -969,9 +982,12 @@ impl fmt::Display for DaemonConfig {
             Trigger::Timer { sample_deadline_s } => {
                 format!("timer, samples awaited {sample_deadline_s} s")
             }
-            Trigger::Frame { on_encoder } => format!(
+            Trigger::Frame { sample } => format!(
                 "frame ({} sample)",
-                if on_encoder { "encoder" } else { "force" }
+                match sample {
+                    TriggerSample::Encoder => "encoder",
+                    TriggerSample::Force => "force",
+                }
             ),
         };
         writeln!(

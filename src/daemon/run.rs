@@ -5,6 +5,7 @@
 
 use super::{Accepted, JointLoop, Record, Refused};
 use crate::bus::{Bus, BusError, ErrorKind, Event};
+use crate::config::daemon::TriggerSample;
 use crate::safety::{BusFault, Fault, ResetRefused};
 use crate::wire::{DaemonState, Frame, FrameId};
 use crossbeam::queue::ArrayQueue;
@@ -60,6 +61,11 @@ pub enum LoopEvent {
 
 /// Cycles between two [`LoopEvent::Stats`]: 10 s at 1 kHz.
 pub const STATS_EVERY: u64 = 10_000;
+
+/// At most this many frames already queued are read before a cycle
+/// ([`BusLoop::run`]): a flood of the loop's own identifiers cannot hold
+/// the cycle up.
+pub const DRAIN_MAX: usize = 64;
 
 /// Shared between the loop and the rest of the process: requests in,
 /// state and events out. Lock-free, fixed size.
@@ -147,6 +153,9 @@ pub struct RunStats {
     pub send_retries: u64,
     /// Timer ticks skipped by overrunning cycles.
     pub missed_ticks: u64,
+    /// Trigger samples replaced by a newer one before a cycle used them:
+    /// the loop had fallen behind its inputs.
+    pub superseded: u64,
     /// Frames refused by the joints (wrong length, bad counter, bad
     /// value) and frames lost (counter jumps), all joints together.
     pub refused: Refused,
@@ -196,17 +205,23 @@ impl<'a, B: Bus> BusLoop<'a, B> {
         }
     }
 
-    /// `frame` mode: a cycle runs when every joint's encoder sample has
-    /// arrived. After `silence` (a period) without one, a watchdog tick
-    /// runs instead: the monitor ages the inputs, so a silent bus faults
-    /// to zero torque within the staleness bound, while the controller
-    /// does not advance (a slow but live servo stays in lock-step). Runs
-    /// until `stop` is set or `max_cycles` cycles have run; on the way out
-    /// every joint is stopped and zero torque sent.
+    /// `frame` mode: a cycle runs when every joint's `trigger` sample has
+    /// arrived. Before it runs, the frames already queued are read too
+    /// (at most [`DRAIN_MAX`]), so a loop held up by its machine acts on
+    /// the newest samples instead of working through old ones; a trigger
+    /// sample superseded that way is counted and makes the cycle a
+    /// deadline miss (the loop is behind its inputs). After `silence` (a
+    /// period) without a trigger, a watchdog tick runs instead: the
+    /// monitor ages the inputs, so a silent bus faults to zero torque
+    /// within the staleness bound, while the controller does not advance
+    /// (a slow but live servo stays in lock-step). Runs until `stop` is
+    /// set or `max_cycles` cycles have run; on the way out every joint is
+    /// stopped and zero torque sent.
     pub fn run(
         &mut self,
         control: &Control,
         silence: Duration,
+        trigger: TriggerSample,
         max_cycles: Option<u64>,
     ) -> Result<RunStats, RunError> {
         let stop = &control.stop;
@@ -222,18 +237,19 @@ impl<'a, B: Bus> BusLoop<'a, B> {
                 Err(e) => return Err(e.into()),
             };
             let was = triggered.iter().all(|&t| t);
-            self.feed(event, &mut triggered, &mut bus_fault);
+            self.feed(event, trigger, &mut triggered, &mut bus_fault);
             let all = triggered.iter().all(|&t| t);
             if all && !was {
                 trigger_at = Instant::now();
             }
             let silent = last_cycle.elapsed() >= silence;
             if all || silent {
+                let behind = all && self.drain(trigger, &mut triggered, &mut bus_fault);
                 if !all {
                     self.stats.silent_cycles += 1;
                 }
                 let fault = bus_fault.take().or(self.pending.take());
-                self.cycle_from(fault, false, all, control, all.then_some(trigger_at))?;
+                self.cycle_from(fault, behind, all, control, all.then_some(trigger_at))?;
                 triggered.iter_mut().for_each(|t| *t = false);
                 last_cycle = Instant::now();
             }
@@ -249,9 +265,11 @@ impl<'a, B: Bus> BusLoop<'a, B> {
 
     /// The loop in `timer` mode: at every tick of CLOCK_MONOTONIC (absolute
     /// sleeps, so no drift) send SYNC if configured, collect the samples
-    /// until `sample_deadline` after the tick, run the cycle. A tick woken
-    /// later than the sample deadline counts as a deadline miss, and so
-    /// does each tick an overrunning cycle skips.
+    /// until `sample_deadline` after the tick (and what is queued beyond
+    /// the encoder samples, as in [`Self::run`]), run the cycle. A tick
+    /// woken later than the sample deadline counts as a deadline miss, and
+    /// so does each tick an overrunning cycle skips; a superseded sample
+    /// is counted only (a sensor on its own clock may drift against ours).
     pub fn run_timer(
         &mut self,
         control: &Control,
@@ -297,8 +315,14 @@ impl<'a, B: Bus> BusLoop<'a, B> {
                     Err(e) if e.kind() == ErrorKind::Retry => None,
                     Err(e) => return Err(e.into()),
                 };
-                self.feed(event, &mut triggered, &mut bus_fault);
+                self.feed(
+                    event,
+                    TriggerSample::Encoder,
+                    &mut triggered,
+                    &mut bus_fault,
+                );
             }
+            self.drain(TriggerSample::Encoder, &mut triggered, &mut bus_fault);
             if !triggered.iter().all(|&t| t) {
                 self.stats.silent_cycles += 1;
             }
@@ -324,26 +348,33 @@ impl<'a, B: Bus> BusLoop<'a, B> {
         Ok(self.stats)
     }
 
-    /// Hands one event to every joint; marks the joints whose encoder
-    /// sample (the trigger) arrived.
+    /// Hands one event to every joint; marks the joints whose `trigger`
+    /// sample arrived, and counts a trigger sample that replaces one not
+    /// used yet. Whether one was replaced.
     fn feed(
         &mut self,
         event: Option<Event>,
+        trigger: TriggerSample,
         triggered: &mut [bool],
         bus_fault: &mut Option<BusFault>,
-    ) {
+    ) -> bool {
+        let mut superseded = false;
         match event {
             Some(Event::Frame(f)) => {
                 let mut mine = false;
                 for (j, t) in self.joints.iter_mut().zip(triggered.iter_mut()) {
-                    match j.accept(&f) {
-                        Ok(Accepted::Encoder) => {
-                            *t = true;
-                            mine = true;
-                        }
-                        Ok(Accepted::NotMine) => {}
-                        Ok(_) | Err(_) => mine = true,
+                    let accepted = j.accept(&f);
+                    if let Ok(a) = accepted
+                        && matches!(
+                            (a, trigger),
+                            (Accepted::Encoder, TriggerSample::Encoder)
+                                | (Accepted::Force, TriggerSample::Force)
+                        )
+                    {
+                        superseded |= *t;
+                        *t = true;
                     }
+                    mine |= accepted != Ok(Accepted::NotMine);
                 }
                 if !mine {
                     self.stats.foreign_frames += 1;
@@ -352,6 +383,27 @@ impl<'a, B: Bus> BusLoop<'a, B> {
             Some(Event::Fault(b)) => *bus_fault = Some(b),
             None => {}
         }
+        self.stats.superseded += u64::from(superseded);
+        superseded
+    }
+
+    /// Feeds the events already queued, at most [`DRAIN_MAX`]; whether a
+    /// trigger sample was superseded. An error ends the draining: the
+    /// cycle still runs, and the next wait reports the error if it stays.
+    fn drain(
+        &mut self,
+        trigger: TriggerSample,
+        triggered: &mut [bool],
+        bus_fault: &mut Option<BusFault>,
+    ) -> bool {
+        let mut superseded = false;
+        for _ in 0..DRAIN_MAX {
+            let Ok(Some(event)) = self.bus.recv(Duration::ZERO) else {
+                break;
+            };
+            superseded |= self.feed(Some(event), trigger, triggered, bus_fault);
+        }
+        superseded
     }
 
     fn cycle(&mut self, bus_fault: Option<BusFault>, control: &Control) -> Result<(), RunError> {
@@ -445,5 +497,121 @@ impl<'a, B: Bus> BusLoop<'a, B> {
         control.cycles.store(self.stats.cycles, Ordering::Release);
         control.state.store(worst as u8, Ordering::Release);
         fatal.map_or(Ok(()), |e| Err(e.into()))
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::config::RawDaemon;
+    use crate::daemon::Record;
+    use crate::wire::{EncoderSample, ForceSample, Layouts};
+    use std::collections::VecDeque;
+    use std::path::Path;
+
+    /// A bus that plays a script: each entry is what one receive gets
+    /// (`None`: nothing is queued, as after a timeout).
+    struct Scripted(VecDeque<Option<Frame>>);
+
+    impl Bus for Scripted {
+        fn send(&mut self, _: &Frame) -> Result<(), BusError> {
+            Ok(())
+        }
+
+        fn recv(&mut self, _: Duration) -> Result<Option<Event>, BusError> {
+            Ok(self.0.pop_front().flatten().map(Event::Frame))
+        }
+    }
+
+    fn encoder(l: &Layouts, counter: u64, q_rad: f64) -> Option<Frame> {
+        let s = EncoderSample {
+            position_rad: q_rad,
+            velocity_rad_s: Some(0.0),
+            status: 0,
+            counter: Some(counter),
+        };
+        Some(l.encoder.encode(&s).unwrap())
+    }
+
+    fn force(l: &Layouts, counter: u64, f_nm: f64) -> Option<Frame> {
+        let s = ForceSample {
+            force_nm: f_nm,
+            status: 0,
+            counter: Some(counter),
+        };
+        Some(l.force.encode(&s).unwrap().0)
+    }
+
+    /// Runs `cycles` cycles of config/vcan.toml's joint (3 deadline misses
+    /// in a row fault) on the script `f(layouts)`; the counters and records.
+    fn play(
+        trigger: TriggerSample,
+        cycles: u64,
+        f: impl Fn(&Layouts) -> Vec<Option<Frame>>,
+    ) -> (RunStats, Vec<Record>) {
+        let root = Path::new(env!("CARGO_MANIFEST_DIR"));
+        let text = std::fs::read_to_string(root.join("config/vcan.toml")).unwrap();
+        let cfg = RawDaemon::parse(&text).unwrap().validate(root).unwrap();
+        let joint = &cfg.joints[0];
+        let records = ArrayQueue::new(64);
+        let bus = Scripted(f(&joint.layouts).into());
+        let mut l = BusLoop::new(bus, vec![JointLoop::new(joint, cfg.period_s)], &records);
+        let control = Control::default();
+        let stats = l
+            .run(&control, Duration::from_secs(10), trigger, Some(cycles))
+            .unwrap();
+        (stats, std::iter::from_fn(|| records.pop()).collect())
+    }
+
+    #[test]
+    fn a_loop_behind_its_inputs_acts_on_the_newest_and_misses_its_deadline() {
+        // Two samples queued by the time each cycle runs.
+        let (stats, records) = play(TriggerSample::Encoder, 4, |l| {
+            (1..=4u64)
+                .flat_map(|k| {
+                    let (a, b) = (2 * k - 1, 2 * k);
+                    [
+                        force(l, a, 0.0),
+                        encoder(l, a, 1e-4 * a as f64),
+                        force(l, b, 0.0),
+                        encoder(l, b, 1e-4 * b as f64),
+                        None,
+                    ]
+                })
+                .collect()
+        });
+        assert_eq!((stats.superseded, stats.silent_cycles), (4, 0), "{stats:?}");
+        let q: Vec<f64> = records.iter().map(|r| r.q_s).collect();
+        let newest: Vec<f64> = (1..=4).map(|k| 1e-4 * (2 * k) as f64).collect();
+        assert_eq!(q[..4], newest);
+        // Three cycles behind in a row: a fault, to zero torque.
+        let faults: Vec<u8> = records.iter().map(|r| r.fault_code).collect();
+        assert_eq!(faults[..4], [0, 0, 11, 11]);
+        assert_eq!(records[2].tau, 0.0);
+    }
+
+    #[test]
+    fn the_force_sample_can_trigger_the_cycle() {
+        // The encoder's frame, nothing, then the force's: the encoder
+        // trigger runs without the force, the force trigger with both.
+        let script = |l: &Layouts| {
+            vec![
+                encoder(l, 1, 0.0),
+                None,
+                force(l, 1, 2.0),
+                None,
+                encoder(l, 2, 0.0),
+                None,
+                force(l, 2, 3.0),
+                None,
+            ]
+        };
+        let forces = |t| {
+            let (stats, records) = play(t, 2, script);
+            assert_eq!((stats.superseded, stats.silent_cycles), (0, 0));
+            records[..2].iter().map(|r| r.f).collect::<Vec<_>>()
+        };
+        assert_eq!(forces(TriggerSample::Force), [2.0, 3.0]);
+        assert_eq!(forces(TriggerSample::Encoder), [0.0, 2.0]);
     }
 }

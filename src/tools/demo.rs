@@ -5,6 +5,7 @@
 
 use crate::bus::Bus;
 use crate::config::DaemonConfig;
+use crate::config::daemon::TriggerSample;
 use crate::daemon::run::{BusLoop, Control, RunError, RunStats, Timing};
 use crate::daemon::{JointLoop, telemetry};
 use crate::sim::servo::{ServeError, Servo};
@@ -60,9 +61,12 @@ pub fn demo(
             })
             .map(|_| rows)
         });
-        let served = s.spawn(move || servo.serve_lockstep(&mut servo_bus, PATIENCE, |_| {}));
+        // The servo's end outlives the loop: the loop's last status frame
+        // goes out after the servo has had its last command.
+        let servo_bus = &mut servo_bus;
+        let served = s.spawn(move || servo.serve_lockstep(servo_bus, PATIENCE, |_| {}));
         let mut l = BusLoop::new(daemon_bus, vec![JointLoop::new(joint, period)], &queue);
-        let run = l.run(&control, PATIENCE, Some(steps));
+        let run = l.run(&control, PATIENCE, TriggerSample::Encoder, Some(steps));
         let latency = Timing::summary(&l.timing.latency_ns);
         done.store(true, Ordering::Release);
         let rows = writer

@@ -130,7 +130,7 @@ qemu-system-x86_64 -accel tcg,thread=multi -cpu max -m 2048 -smp 2 -nographic -n
     -kernel "$kernel" -initrd "$work/initramfs.gz" \
     -append "console=ttyS0 quiet panic=-1 tbac_cmd=$work/cmd.sh tbac_status=$status" \
     -virtfs local,path=/,mount_tag=hostroot,security_model=passthrough,multidevs=remap \
-    -nic none </dev/null | grep -v -e 'SeaBIOS' -e 'Booting from ROM' -e 'sysrq: Power Off' || true
+    -nic none </dev/null | grep --line-buffered -v -e 'SeaBIOS' -e 'Booting from ROM' -e 'sysrq: Power Off' || true
 code=$(cat "$status")
 if [ "$code" = 99 ]; then
     say "the VM did not run the command to the end"
