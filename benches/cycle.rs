@@ -1,5 +1,5 @@
 //! The daemon's whole cycle over the in-process bus: decode an encoder and
-//! a force frame, run the monitor and the controller step, encode and send
+//! a force frame, look for newer ones queued, run the monitor and the controller step, encode and send
 //! the torque and status frames, push the telemetry record; beside it, the
 //! bare controller step, measured in the same run.
 
@@ -59,6 +59,8 @@ fn main() {
             let (ff, ef) = &frames[(k % 256) as usize];
             let _ = j.accept(black_box(ff));
             let _ = j.accept(black_box(ef));
+            // The loop looks for newer samples queued before it runs.
+            let _ = daemon.recv(Duration::ZERO);
             if let Ok(out) = j.cycle(k, false, None, true) {
                 if let Some(t) = &out.torque {
                     let _ = daemon.send(t);

@@ -4,7 +4,7 @@
 
 use super::{Bus, BusError, Event};
 use crate::wire::Frame;
-use crossbeam::channel::{Receiver, RecvTimeoutError, Sender, TrySendError, bounded};
+use crossbeam::channel::{Receiver, RecvTimeoutError, Sender, TryRecvError, TrySendError, bounded};
 use std::time::Duration;
 
 /// Frames each direction can hold before a send reports no buffer space,
@@ -45,6 +45,15 @@ impl Bus for Loopback {
     }
 
     fn recv(&mut self, timeout: Duration) -> Result<Option<Event>, BusError> {
+        // A look at what is queued (the loop's, before each cycle) need
+        // not go through the timed wait, which costs microseconds.
+        if timeout.is_zero() {
+            return match self.rx.try_recv() {
+                Ok(e) => Ok(Some(e)),
+                Err(TryRecvError::Empty) => Ok(None),
+                Err(TryRecvError::Disconnected) => Err(BusError::Closed),
+            };
+        }
         match self.rx.recv_timeout(timeout) {
             Ok(e) => Ok(Some(e)),
             Err(RecvTimeoutError::Timeout) => Ok(None),

@@ -21,6 +21,20 @@ up_vcan0() {
     ip link set up vcan0
 }
 
+# On kernels before 6.5 a CPU whose softirq work piles up leaves it to
+# ksoftirqd, a thread of normal priority: a SCHED_FIFO loop that keeps the
+# CPU busy then holds up the delivery of the very frames it sends. A
+# real-time system gives ksoftirqd a priority above the loop's (tbacd's
+# is 80); so does the VM, where TCG makes every CPU busy.
+softirqs_first() {
+    local comm
+    for comm in /proc/[0-9]*/comm; do
+        case $(cat "$comm" 2>/dev/null) in
+        ksoftirqd/*) comm=${comm#/proc/}; chrt -f -p 90 "${comm%/comm}" >/dev/null ;;
+        esac
+    done
+}
+
 # Installs Debian packages when we can (root, apt), else says what to
 # install and fails.
 install() {
@@ -119,8 +133,9 @@ echo 99 >"$status"
     done
     echo "export TMPDIR=/dev/shm"
     echo "cd $(printf %q "$PWD")"
-    declare -f up_vcan0
+    declare -f up_vcan0 softirqs_first
     echo "up_vcan0"
+    echo "softirqs_first"
     printf '%q ' "$@"
     echo
 } >"$work/cmd.sh"
