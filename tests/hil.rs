@@ -623,10 +623,11 @@ fn a_silent_sensor_faults_within_the_staleness_bound_and_stays_latched() {
         .iter()
         .rposition(|s| *s == Seen::Force)
         .unwrap();
-    // On the bus, the cycles since the last force frame was sent also
-    // hold the frames the loop still had queued then: none on a real-time
-    // machine, hundreds when a VM holds the daemon up. Reported, not
-    // asserted.
+    // On the bus: the cycle that took the last force sample, the STALE
+    // cycles without one that may still run, then the fault. One more at
+    // most, the cycle under way when the sample came: a daemon held up
+    // reads what has queued before its next cycle, so it cannot fall
+    // further behind.
     let cycles = seen[last_force..fault_at]
         .iter()
         .filter(|s| matches!(s, Seen::Status(_)))
@@ -634,6 +635,10 @@ fn a_silent_sensor_faults_within_the_staleness_bound_and_stays_latched() {
     eprintln!(
         "faulted at the daemon's cycle {} without a force sample; {cycles} status frames after the last one on the bus",
         STALE + 1
+    );
+    assert!(
+        (STALE as usize + 1..=STALE as usize + 2).contains(&cycles),
+        "{cycles} cycles on the bus: {text}"
     );
     assert_eq!(seen[fault_at - 1], Seen::Torque(0.0, false));
     // Latched: zero torque through the refused reset, through the
