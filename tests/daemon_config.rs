@@ -154,6 +154,30 @@ fn other_realtime_and_safety_rules() {
 }
 
 #[test]
+fn the_frame_trigger_takes_either_sample() {
+    let frame = example().replacen("trigger = \"timer\"", "trigger = \"frame\"", 1);
+    let with = |sample: &str| {
+        check(
+            &frame.replacen(
+                "trigger_sample = \"encoder\"",
+                &format!("trigger_sample = {sample:?}"),
+                1,
+            ),
+            None,
+        )
+    };
+    let (code, out, err) = with("force");
+    assert_eq!(code, 0, "{err}");
+    assert!(out.contains("trigger frame (force sample)"), "{out}");
+    let (code, _, err) = with("torque");
+    assert_eq!(code, 1);
+    assert!(
+        err.contains("realtime.trigger_sample = \"torque\""),
+        "{err}"
+    );
+}
+
+#[test]
 fn every_problem_is_reported_at_once() {
     let text = example()
         .replacen("priority = 80", "priority = 0", 1)

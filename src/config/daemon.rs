@@ -289,6 +289,19 @@ pub enum TriggerSample {
     Force,
 }
 
+impl TriggerSample {
+    /// Both, in the order the configuration lists them.
+    pub const ALL: [TriggerSample; 2] = [TriggerSample::Encoder, TriggerSample::Force];
+
+    /// Its name in the configuration (`realtime.trigger_sample`).
+    pub fn name(self) -> &'static str {
+        match self {
+            TriggerSample::Encoder => "encoder",
+            TriggerSample::Force => "force",
+        }
+    }
+}
+
 /// What the monitor does on a fault.
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub enum FaultReaction {
@@ -459,19 +472,16 @@ impl RawDaemon {
                 })
             }
             "frame" => {
+                let sample = TriggerSample::ALL
+                    .into_iter()
+                    .find(|s| s.name() == r.trigger_sample);
                 p.check(
-                    ["encoder", "force"].contains(&r.trigger_sample.as_str()),
+                    sample.is_some(),
                     "realtime.trigger_sample",
                     format!("{:?}", r.trigger_sample),
                     "must be \"encoder\" or \"force\"",
                 );
-                Some(Trigger::Frame {
-                    sample: if r.trigger_sample == "force" {
-                        TriggerSample::Force
-                    } else {
-                        TriggerSample::Encoder
-                    },
-                })
+                sample.map(|sample| Trigger::Frame { sample })
             }
             other => {
                 p.check(
@@ -982,13 +992,7 @@ impl fmt::Display for DaemonConfig {
             Trigger::Timer { sample_deadline_s } => {
                 format!("timer, samples awaited {sample_deadline_s} s")
             }
-            Trigger::Frame { sample } => format!(
-                "frame ({} sample)",
-                match sample {
-                    TriggerSample::Encoder => "encoder",
-                    TriggerSample::Force => "force",
-                }
-            ),
+            Trigger::Frame { sample } => format!("frame ({} sample)", sample.name()),
         };
         writeln!(
             f,
