@@ -30,7 +30,11 @@ softirqs_first() {
     local comm
     for comm in /proc/[0-9]*/comm; do
         case $(cat "$comm" 2>/dev/null) in
-        ksoftirqd/*) comm=${comm#/proc/}; chrt -f -p 90 "${comm%/comm}" >/dev/null ;;
+        ksoftirqd/*)
+            comm=${comm#/proc/}
+            chrt -f -p 90 "${comm%/comm}" >/dev/null ||
+                echo "tests/hil/run.sh: ksoftirqd (pid ${comm%/comm}) keeps its priority" >&2
+            ;;
         esac
     done
 }
