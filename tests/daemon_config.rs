@@ -333,6 +333,56 @@ fn layouts_from_a_dbc_by_name() {
 }
 
 #[test]
+fn reset_frames_are_heard_only_when_asked_for() {
+    // Off by default: no reset frame, and a DBC without one is fine.
+    let (code, out, err) = check(&example(), None);
+    assert_eq!(code, 0, "{err}");
+    assert!(
+        out.contains("resets: SIGUSR1 (realtime.reset_by_frame = false)"),
+        "{out}"
+    );
+    assert!(!out.contains("frame reset"), "{out}");
+    let on = example().replacen("reset_by_frame = false", "reset_by_frame = true", 1);
+    let (code, out, err) = check(&on, None);
+    assert_eq!(code, 0, "{err}");
+    assert!(
+        out.contains("frame reset: id 0x160 8 bytes [counter 0|8, crc 48|16]"),
+        "{out}"
+    );
+    assert!(
+        out.contains("resets: SIGUSR1, or any joint's reset frame, for the arm"),
+        "{out}"
+    );
+    // A DBC without the message: named, with the key to set.
+    let without: String = SHIPPED_DBC
+        .lines()
+        .filter(|l| !l.contains("352") && !l.contains("ResetCounter"))
+        .collect::<Vec<_>>()
+        .join("\n");
+    let dbc = |t: &str| t.replacen("id_offset = 0 ", "dbc = \"drive.dbc\"\nid_offset = 0 ", 1);
+    let (code, _, err) = check(&dbc(&example()), Some(&without));
+    assert_eq!(code, 0, "{err}");
+    let (code, _, err) = check(&dbc(&on), Some(&without));
+    assert_eq!(code, 1);
+    assert!(
+        err.contains("frames.dbc") && err.contains("ResetRequest"),
+        "{err}"
+    );
+    // Its names, but the frames not heard: a contradiction.
+    let named = example().replacen(
+        "[plant]",
+        "[frames.reset]\nmessage = \"ResetRequest\"\n\n[plant]",
+        1,
+    );
+    let (code, _, err) = check(&named, None);
+    assert_eq!(code, 1);
+    assert!(
+        err.contains("frames.reset") && err.contains("realtime.reset_by_frame = true"),
+        "{err}"
+    );
+}
+
+#[test]
 fn the_torque_signal_must_carry_the_hard_limits() {
     let text = example().replacen("id_offset = 0 ", "dbc = \"drive.dbc\"\nid_offset = 0 ", 1);
     // int16 in mNm carries ±32.767 Nm: a ±50 Nm torque set and ±60 Nm

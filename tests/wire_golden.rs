@@ -8,8 +8,8 @@ use proptest::prelude::*;
 use proptest::test_runner::RngSeed;
 use std::collections::BTreeMap;
 use tbac::wire::{
-    DaemonState, EncoderSample, ForceAssembler, ForceSample, Frame, FrameId, Layouts, Status,
-    Telemetry, TorqueCommand, WireError,
+    DaemonState, EncoderSample, ForceAssembler, ForceSample, Frame, FrameId, Layouts, ResetRequest,
+    Status, Telemetry, TorqueCommand, WireError,
 };
 
 fn l() -> Layouts {
@@ -88,6 +88,13 @@ fn encode(fx: &Fixture) -> Frame {
                 saturated: v("Saturated") != 0.0,
             })
             .unwrap(),
+        "ResetRequest" => l
+            .reset
+            .unwrap()
+            .encode(&ResetRequest {
+                counter: Some(v("ResetCounter") as u64),
+            })
+            .unwrap(),
         other => panic!("no message {other}"),
     }
 }
@@ -146,6 +153,10 @@ fn decode(fx: &Fixture) -> BTreeMap<String, f64> {
                 ("Saturated", f64::from(u8::from(t.saturated))),
             ])
         }
+        "ResetRequest" => {
+            let r = l.reset.unwrap().decode(&f).unwrap();
+            named(&[("ResetCounter", r.counter.unwrap() as f64)])
+        }
         other => panic!("no message {other}"),
     }
 }
@@ -153,7 +164,7 @@ fn decode(fx: &Fixture) -> BTreeMap<String, f64> {
 #[test]
 fn golden_frames() {
     let all = fixtures();
-    assert_eq!(all.len(), 5);
+    assert_eq!(all.len(), 6);
     for fx in &all {
         // The CRC is the encoder's to write (and the fixture's, computed
         // apart by tests/e2e.py): it is checked in the bytes, not decoded.

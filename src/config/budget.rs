@@ -124,6 +124,8 @@ pub fn load(config: &DaemonConfig) -> Option<Load> {
         for (name, msg, _) in j.messages() {
             let per_cycle = match name {
                 "telemetry" if !config.telemetry_bus => continue,
+                // An operator's, now and then: not a cycle's.
+                "reset" => continue,
                 "telemetry" => 1.0 / decimation,
                 _ => 1.0,
             };

@@ -132,6 +132,10 @@ pub struct RawRealtime {
     /// [`FaultScope`].
     #[serde(default)]
     pub fault_scope: Option<String>,
+    /// Whether the loop takes reset requests from the bus (each joint's
+    /// `reset` frame) besides SIGUSR1; off unless set.
+    #[serde(default)]
+    pub reset_by_frame: bool,
 }
 
 fn default_trigger_sample() -> String {
@@ -258,6 +262,8 @@ pub struct RawFrames {
     pub status: Option<RawStatusNames>,
     /// Names of the telemetry frame.
     pub telemetry: Option<RawTelemetryNames>,
+    /// Names of the reset request (with `realtime.reset_by_frame`).
+    pub reset: Option<RawResetNames>,
 }
 
 /// Names of the encoder message and its signals.
@@ -330,6 +336,16 @@ pub struct RawTelemetryNames {
     pub tau_star: String,
     /// Signals.
     pub saturated: String,
+}
+
+/// Names of the reset request and its signal.
+#[derive(Clone, Debug, Deserialize, PartialEq)]
+#[serde(deny_unknown_fields)]
+pub struct RawResetNames {
+    /// Message.
+    pub message: String,
+    /// Signals.
+    pub counter: Option<String>,
 }
 
 /// `[plant]`: an estimate of the joint, for the paper's stability condition.
@@ -604,7 +620,8 @@ impl Joint {
     }
 
     /// The identifiers the loop receives: the encoder's (or the drive's
-    /// PDOs, heartbeat, EMCY and SDO replies) and the force sensor's.
+    /// PDOs, heartbeat, EMCY and SDO replies), the force sensor's, and the
+    /// reset request's if it is heard.
     pub fn inputs(&self) -> Vec<FrameId> {
         let drive: Vec<FrameId> = match &self.drive {
             Some(d) => d
@@ -614,7 +631,12 @@ impl Joint {
                 .collect(),
             None => vec![self.layouts.encoder.msg.id],
         };
-        drive.into_iter().chain(self.layouts.force.ids()).collect()
+        let reset = self.layouts.reset.map(|r| r.msg.id);
+        drive
+            .into_iter()
+            .chain(self.layouts.force.ids())
+            .chain(reset)
+            .collect()
     }
 }
 
@@ -895,8 +917,12 @@ impl RawDaemon {
         );
         let mut joints = Vec::new();
         for (prefix, j) in raw_joints {
-            if let Some(joint) = joint(&prefix, j, r.period_s, trigger, base, &mut p, &mut warnings)
-            {
+            let shared = Shared {
+                period: r.period_s,
+                trigger,
+                reset_by_frame: r.reset_by_frame,
+            };
+            if let Some(joint) = joint(&prefix, j, &shared, base, &mut p, &mut warnings) {
                 joints.push(joint);
             }
         }
@@ -1017,11 +1043,20 @@ impl RawDaemon {
 
 /// Validates one joint; its keys are reported under `prefix`; `period` is
 /// `realtime.period_s`, which the controller must share.
+/// What every joint's validation needs of `[realtime]`.
+struct Shared {
+    /// [s].
+    period: f64,
+    /// `None` if invalid.
+    trigger: Option<Trigger>,
+    /// `realtime.reset_by_frame`.
+    reset_by_frame: bool,
+}
+
 fn joint(
     prefix: &str,
     j: RawJoint,
-    period: f64,
-    trigger: Option<Trigger>,
+    shared: &Shared,
     base: &Path,
     p: &mut Problems,
     warnings: &mut Vec<String>,
@@ -1035,10 +1070,10 @@ fn joint(
     };
     let c = &j.controller;
     p.check(
-        c.period_s == period,
+        c.period_s == shared.period,
         &format!("{prefix}controller.period_s"),
         c.period_s,
-        &format!("must equal realtime.period_s ({period})"),
+        &format!("must equal realtime.period_s ({})", shared.period),
     );
 
     let s = &j.safety;
@@ -1189,12 +1224,12 @@ fn joint(
         }
     };
 
-    let mut layouts = frames(prefix, &j.frames, base, p);
+    let mut layouts = frames(prefix, &j.frames, shared.reset_by_frame, base, p);
     let drive = drive(
         prefix,
         &j.drive.clone().unwrap_or_default(),
-        period,
-        trigger,
+        shared.period,
+        shared.trigger,
         p,
     );
     if let (Some(l), Some(Some(_))) = (&mut layouts, &drive) {
@@ -1593,13 +1628,28 @@ fn status_masks(
 const STATUSWORD_WARNING: u64 = 0x0080;
 
 /// The joint's layouts: from its DBC, or the built-in default; shifted by
-/// `id_offset`.
-fn frames(prefix: &str, f: &RawFrames, base: &Path, p: &mut Problems) -> Option<Layouts> {
+/// `id_offset`. The reset request is looked up only if `reset_by_frame`.
+fn frames(
+    prefix: &str,
+    f: &RawFrames,
+    reset_by_frame: bool,
+    base: &Path,
+    p: &mut Problems,
+) -> Option<Layouts> {
     let sync = f.sync_id.map(FrameId::standard);
+    p.check(
+        reset_by_frame || f.reset.is_none(),
+        &format!("{prefix}frames.reset"),
+        "a table",
+        "names the reset request, which is heard only with realtime.reset_by_frame = true",
+    );
     let mut layouts = match &f.dbc {
         None => {
             let mut l = Layouts::default_fd();
             l.sync = sync;
+            if !reset_by_frame {
+                l.reset = None;
+            }
             l
         }
         Some(path) => {
@@ -1617,7 +1667,7 @@ fn frames(prefix: &str, f: &RawFrames, base: &Path, p: &mut Problems) -> Option<
                     return None;
                 }
             };
-            match dbc::layouts(&text, &names(f), sync) {
+            match dbc::layouts(&text, &names(f, reset_by_frame), sync) {
                 Ok(l) => l,
                 Err(e) => {
                     p.check(
@@ -1673,9 +1723,15 @@ fn frames(prefix: &str, f: &RawFrames, base: &Path, p: &mut Problems) -> Option<
     Some(layouts)
 }
 
-/// DBC names from the `[frames.*]` tables, the shipped file's elsewhere.
-fn names(f: &RawFrames) -> Names {
+/// DBC names from the `[frames.*]` tables, the shipped file's elsewhere;
+/// no reset request unless `reset_by_frame`.
+fn names(f: &RawFrames, reset_by_frame: bool) -> Names {
     let mut n = Names::default();
+    if !reset_by_frame {
+        n.reset = None;
+    } else if let Some(r) = &f.reset {
+        n.reset = Some([Some(r.message.clone()), r.counter.clone()]);
+    }
     if let Some(e) = &f.encoder {
         n.encoder = [
             Some(e.message.clone()),
@@ -1906,6 +1962,17 @@ impl fmt::Display for DaemonConfig {
                 FaultScope::Arm =>
                     "a fault on any joint stops every joint; a reset clears all or none",
                 FaultScope::Joint => "a fault stops its own joint only",
+            }
+        )?;
+        let by_frame = self.joints.iter().any(|j| j.layouts.reset.is_some());
+        writeln!(
+            f,
+            "resets: {}",
+            match (by_frame, self.fault_scope) {
+                (false, _) => "SIGUSR1 (realtime.reset_by_frame = false)",
+                (true, FaultScope::Arm) => "SIGUSR1, or any joint's reset frame, for the arm",
+                (true, FaultScope::Joint) =>
+                    "SIGUSR1 for every joint, a joint's reset frame for that joint",
             }
         )?;
         let sinks: Vec<String> = self

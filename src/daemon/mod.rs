@@ -35,6 +35,8 @@ pub enum Accepted {
     /// Another of the joint's frames: a CiA 402 drive's velocity PDO,
     /// heartbeat or emergency.
     Other,
+    /// A reset request (`realtime.reset_by_frame`): the loop decides.
+    Reset,
     /// Not one of this joint's input frames.
     NotMine,
 }
@@ -173,6 +175,8 @@ pub struct JointLoop {
     /// Watchdog ticks: cycles in which it did not step for want of its
     /// trigger sample.
     missed: u64,
+    /// The last reset request's counter: the same again is a repeat.
+    last_reset_counter: Option<u64>,
 }
 
 impl JointLoop {
@@ -202,6 +206,7 @@ impl JointLoop {
             ticks: 0,
             refusals: [Refusals::default(); 2],
             missed: 0,
+            last_reset_counter: None,
         }
     }
 
@@ -261,8 +266,13 @@ impl JointLoop {
                 // sequence after a silence.
                 WireError::UnknownId(_) | WireError::Resyncing { .. } => return r,
             };
+            // A bad reset request is counted, not held against an input:
+            // the controller never sees it.
+            let reset = self.layouts.reset.is_some_and(|l| l.msg.id == frame.id);
             let input = usize::from(self.layouts.force.ids().any(|id| id == frame.id));
-            self.refusals[input].push(self.ticks, frame.id, reason);
+            if !reset {
+                self.refusals[input].push(self.ticks, frame.id, reason);
+            }
         }
         r
     }
@@ -309,6 +319,19 @@ impl JointLoop {
             self.fresh_force = Some(s);
             self.last_force_at = at.or(self.last_force_at);
             return Ok(Accepted::Force);
+        }
+        if let Some(r) = l.reset
+            && frame.id == r.msg.id
+        {
+            let counter = r.decode(frame)?.counter;
+            if counter.is_some() && counter == self.last_reset_counter {
+                return Err(WireError::Repeated {
+                    id: frame.id,
+                    counter: counter.unwrap_or_default(),
+                });
+            }
+            self.last_reset_counter = counter;
+            return Ok(Accepted::Reset);
         }
         Ok(Accepted::NotMine)
     }

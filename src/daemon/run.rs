@@ -54,6 +54,8 @@ pub enum LoopEvent {
     ResetDone {
         /// Index of the joint.
         joint: usize,
+        /// Who asked.
+        by: ResetBy,
     },
     /// Periodic statistics: cycles so far and the latency quantiles [µs].
     Stats {
@@ -79,7 +81,27 @@ pub enum LoopEvent {
         joint: usize,
         /// Why.
         why: ResetRefused,
+        /// Who asked.
+        by: ResetBy,
     },
+}
+
+/// Where a reset request came from.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum ResetBy {
+    /// SIGUSR1 ([`Control::reset`]): the whole arm.
+    Signal,
+    /// A joint's reset frame (`realtime.reset_by_frame`).
+    Frame,
+}
+
+impl std::fmt::Display for ResetBy {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str(match self {
+            ResetBy::Signal => "SIGUSR1",
+            ResetBy::Frame => "reset frame",
+        })
+    }
 }
 
 /// How often a failed bus is reopened while it keeps failing.
@@ -268,6 +290,8 @@ pub struct BusLoop<'a, B> {
     /// Which joints a fault stops (`realtime.fault_scope`; `arm` unless
     /// set).
     pub fault_scope: FaultScope,
+    /// The joints whose reset frame came since the last cycle.
+    reset_frames: JointMask,
 }
 
 impl<'a, B: Bus> BusLoop<'a, B> {
@@ -297,6 +321,7 @@ impl<'a, B: Bus> BusLoop<'a, B> {
             last_reopen: None,
             sync: None,
             fault_scope: FaultScope::Arm,
+            reset_frames: 0,
         }
     }
 
@@ -538,8 +563,11 @@ impl<'a, B: Bus> BusLoop<'a, B> {
         match event {
             Some(Event::Frame(f, at)) => {
                 let mut mine = false;
-                for (j, t) in self.joints.iter_mut().zip(triggered.iter_mut()) {
+                for (i, (j, t)) in self.joints.iter_mut().zip(triggered.iter_mut()).enumerate() {
                     let accepted = j.accept(&f, at);
+                    if accepted == Ok(Accepted::Reset) {
+                        self.reset_frames |= 1 << i.min(MAX_JOINTS - 1);
+                    }
                     if let Ok(a) = accepted
                         && matches!(
                             (a, trigger),
@@ -603,8 +631,22 @@ impl<'a, B: Bus> BusLoop<'a, B> {
         let n = self.stats.cycles;
         let mut fatal = false;
         let arm = self.fault_scope == FaultScope::Arm;
-        if control.reset.swap(false, Ordering::AcqRel) {
-            // The arm is reset as one: all, or none while a joint cannot be.
+        let signalled = control.reset.swap(false, Ordering::AcqRel);
+        let framed = std::mem::take(&mut self.reset_frames);
+        if signalled || framed != 0 {
+            let by = if signalled {
+                ResetBy::Signal
+            } else {
+                ResetBy::Frame
+            };
+            // SIGUSR1 asks for every joint, a reset frame for its own; under
+            // "arm" any request is the arm's, reset as one: all, or none
+            // while a joint cannot be.
+            let asked = if signalled || arm {
+                JointMask::MAX
+            } else {
+                framed
+            };
             let blocked = self.joints.iter().position(|j| {
                 !matches!(
                     j.monitor().may_reset(),
@@ -612,6 +654,9 @@ impl<'a, B: Bus> BusLoop<'a, B> {
                 )
             });
             for (i, j) in self.joints.iter_mut().enumerate() {
+                if !has(asked, i) {
+                    continue;
+                }
                 let result = match blocked {
                     Some(b) if arm && b != i && j.monitor().may_reset().is_ok() => {
                         Err(ResetRefused::Arm(b))
@@ -619,8 +664,8 @@ impl<'a, B: Bus> BusLoop<'a, B> {
                     _ => j.reset(),
                 };
                 let event = match result {
-                    Ok(()) => LoopEvent::ResetDone { joint: i },
-                    Err(why) => LoopEvent::ResetRefused { joint: i, why },
+                    Ok(()) => LoopEvent::ResetDone { joint: i, by },
+                    Err(why) => LoopEvent::ResetRefused { joint: i, why, by },
                 };
                 let _ = control.events.push(event);
             }
@@ -861,10 +906,12 @@ mod tests {
     }
 
     /// config/vcan.toml's joint twice, the second's frames 0x20 above the
-    /// first's: the two joints and their loops.
+    /// first's, reset frames heard: the two joints and their loops.
     fn two_joints() -> (Joint, Joint, Vec<JointLoop>) {
         let root = Path::new(env!("CARGO_MANIFEST_DIR"));
-        let text = std::fs::read_to_string(root.join("config/vcan.toml")).unwrap();
+        let text = std::fs::read_to_string(root.join("config/vcan.toml"))
+            .unwrap()
+            .replacen("[realtime]", "[realtime]\nreset_by_frame = true", 1);
         let cfg = RawDaemon::parse(&text).unwrap().validate(root).unwrap();
         let a = cfg.joints[0].clone();
         let mut b = a.clone();
@@ -1032,7 +1079,8 @@ mod tests {
                 e,
                 LoopEvent::ResetRefused {
                     joint: 0,
-                    why: ResetRefused::Arm(1)
+                    why: ResetRefused::Arm(1),
+                    by: ResetBy::Signal
                 }
             )),
             "{events:?}"
@@ -1055,5 +1103,91 @@ mod tests {
             .filter(|e| matches!(e, LoopEvent::ResetDone { .. }))
             .count();
         assert_eq!(done, 2, "{events:?}");
+    }
+
+    #[test]
+    fn a_reset_frame_resets_its_joint_or_the_arm_as_the_scope_says() {
+        let reset = |l: &Layouts, counter: u64| {
+            let r = l.reset.unwrap();
+            r.encode(&crate::wire::ResetRequest {
+                counter: Some(counter),
+            })
+            .unwrap()
+        };
+        for scope in [FaultScope::Joint, FaultScope::Arm] {
+            let (a, b, joints) = two_joints();
+            let records = ArrayQueue::new(1024);
+            let mut l = BusLoop::new(Scripted(VecDeque::new()), joints, &records);
+            l.fault_scope = scope;
+            let control = Control::default();
+            // One cycle: both joints' samples (joint 1 at `qb` [rad]),
+            // then `extra` frames, through the loop's own intake.
+            let mut k = 0u64;
+            let mut cycle = |l: &mut BusLoop<'_, Scripted>, qb: f64, extra: &[Frame]| {
+                k += 1;
+                let mut triggered = [false; 2];
+                let mut fault = None;
+                let samples = [(a.layouts, 0.0), (b.layouts, qb)]
+                    .into_iter()
+                    .flat_map(|(ls, q)| [force(&ls, k, 0.0), encoder(&ls, k, q)])
+                    .map(Option::unwrap);
+                for f in samples.chain(extra.iter().copied()) {
+                    l.feed(
+                        Some(Event::Frame(f, None)),
+                        TriggerSample::Encoder,
+                        &mut triggered,
+                        &mut fault,
+                    );
+                }
+                l.cycle_from(None, false, u64::MAX, false, &control, None)
+                    .unwrap();
+                let _ = std::iter::from_fn(|| control.events.pop()).count();
+                l.joints
+                    .iter()
+                    .map(|j| j.monitor().state())
+                    .collect::<Vec<_>>()
+            };
+            for _ in 0..3 {
+                cycle(&mut l, 0.0, &[]);
+            }
+            let faulted = match scope {
+                FaultScope::Joint => [DaemonState::Running, DaemonState::Fault],
+                FaultScope::Arm => [DaemonState::Fault; 2],
+            };
+            // Joint 0 comes before joint 1: under "arm" it takes the fault
+            // in the next cycle.
+            assert_eq!(cycle(&mut l, 10.0, &[])[1], DaemonState::Fault);
+            // Asked while joint 1 is still out of its limits: refused.
+            assert_eq!(cycle(&mut l, 10.0, &[reset(&b.layouts, 1)]), faulted);
+            // Healthy again (two cycles for the speed).
+            cycle(&mut l, 0.0, &[]);
+            cycle(&mut l, 0.0, &[]);
+            // The same request again is a repeat, not a second press; a
+            // request with a bad CRC is no request either, and neither is
+            // held against the joint's inputs.
+            let good = reset(&b.layouts, 2);
+            let mut bytes = good.payload().to_vec();
+            bytes[0] ^= 1;
+            let corrupt = Frame::new(good.id, &bytes).unwrap();
+            let again = [reset(&b.layouts, 1), corrupt, corrupt, corrupt];
+            assert_eq!(cycle(&mut l, 0.0, &again), faulted, "{scope:?}");
+            let refused = l.joints[1].refused();
+            assert_eq!((refused.counter, refused.crc), (1, 3), "{scope:?}");
+            if scope == FaultScope::Joint {
+                // Joint 0's own frame resets joint 0 only: nothing to do.
+                assert_eq!(cycle(&mut l, 0.0, &[reset(&a.layouts, 1)]), faulted);
+                assert_eq!(
+                    cycle(&mut l, 0.0, &[reset(&b.layouts, 2)]),
+                    [DaemonState::Running; 2]
+                );
+            } else {
+                // Under "arm" a joint's frame is the arm's: both are reset.
+                let states = cycle(&mut l, 0.0, &[reset(&a.layouts, 1)]);
+                assert!(
+                    states.iter().all(|s| *s != DaemonState::Fault),
+                    "{states:?}"
+                );
+            }
+        }
     }
 }

@@ -415,8 +415,8 @@ impl<C: Clock> Joints<'_, C> {
                 } => tracing::info!(
                     "{cycles} cycles, {missed_ticks} ticks missed; latency p50 {p50:.1} µs, p99 {p99:.1} µs, p99.9 {p999:.1} µs, max {max:.1} µs"
                 ),
-                LoopEvent::ResetDone { joint } => {
-                    tracing::info!("joint {}: fault reset", name(joint));
+                LoopEvent::ResetDone { joint, by } => {
+                    tracing::info!("joint {}: fault reset ({by})", name(joint));
                     self.latched[joint] = None;
                     self.refused[joint] = None;
                     changed = true;
@@ -425,8 +425,8 @@ impl<C: Clock> Joints<'_, C> {
                     "joint {}: the drive warns: status bits {bits:#x} (drive.status_warning) at cycle {cycle}",
                     name(joint)
                 ),
-                LoopEvent::ResetRefused { joint, why } => {
-                    tracing::warn!("joint {}: reset refused: {why}", name(joint));
+                LoopEvent::ResetRefused { joint, why, by } => {
+                    tracing::warn!("joint {}: reset refused: {why} ({by})", name(joint));
                     self.refused[joint] = Some(why.to_string());
                 }
             }

@@ -8,8 +8,8 @@
 //! width (see [`super::E2e`]).
 
 use super::layout::{
-    EncoderLayout, ForceLayout, ForcePart, Layouts, Message, StatusLayout, TelemetryLayout,
-    TorqueLayout,
+    EncoderLayout, ForceLayout, ForcePart, Layouts, Message, ResetLayout, StatusLayout,
+    TelemetryLayout, TorqueLayout,
 };
 use super::signal::{ByteOrder, Kind, Signal};
 use super::{CrcKind, E2e, FrameId};
@@ -33,6 +33,8 @@ pub struct Names {
     pub status: [Option<String>; 4],
     /// Telemetry: message, q_x, τ*, saturated; `None` for no telemetry.
     pub telemetry: Option<[Option<String>; 4]>,
+    /// Reset request: message, counter; `None` for none.
+    pub reset: Option<[Option<String>; 2]>,
 }
 
 fn names<const N: usize>(list: [&str; N]) -> [Option<String>; N] {
@@ -60,6 +62,7 @@ impl Default for Names {
                 "TauStar",
                 "Saturated",
             ])),
+            reset: Some(names(["ResetRequest", "ResetCounter"])),
         }
     }
 }
@@ -215,12 +218,21 @@ pub fn layouts(text: &str, names: &Names, sync: Option<FrameId>) -> Result<Layou
             })
         })
         .transpose()?;
+    let reset = names
+        .reset
+        .as_ref()
+        .map(|r| -> Result<ResetLayout, DbcError> {
+            let (msg, _, s) = find("reset", r)?;
+            Ok(ResetLayout { msg, counter: s[0] })
+        })
+        .transpose()?;
     Ok(Layouts {
         encoder,
         force,
         torque,
         status,
         telemetry,
+        reset,
         sync,
         max_delta_counter: super::MAX_DELTA_COUNTER,
     })

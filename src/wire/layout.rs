@@ -421,6 +421,45 @@ impl TelemetryLayout {
     }
 }
 
+/// A reset request (an operator's panel or PLC → daemon): a valid frame
+/// asks to clear the joint's latched fault, as SIGUSR1 does, with the same
+/// conditions (healthy inputs, no force on the sensor).
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub struct ResetRequest {
+    /// The request's counter, if the layout has one: a new press counts
+    /// up, so that a frame repeated or replayed is not a second press.
+    pub counter: Option<u64>,
+}
+
+/// Layout of the reset request.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct ResetLayout {
+    /// The frame.
+    pub msg: Message,
+    /// Counter.
+    pub counter: Option<Signal>,
+}
+
+impl ResetLayout {
+    /// Encodes a reset request.
+    pub fn encode(&self, r: &ResetRequest) -> Result<Frame, WireError> {
+        self.msg.build(|d| {
+            if let Some(c) = r.counter {
+                put_raw(self.counter, d, c);
+            }
+            Ok(())
+        })
+    }
+
+    /// Decodes a reset request.
+    pub fn decode(&self, frame: &Frame) -> Result<ResetRequest, WireError> {
+        let d = self.msg.payload(frame)?;
+        Ok(ResetRequest {
+            counter: self.counter.map(|c| c.decode_raw(d)),
+        })
+    }
+}
+
 fn put_raw(signal: Option<Signal>, data: &mut [u8], raw: u64) {
     if let Some(s) = signal {
         s.encode_raw(data, raw);
@@ -443,6 +482,9 @@ pub struct Layouts {
     pub status: StatusLayout,
     /// Telemetry (daemon → bus), if wanted.
     pub telemetry: Option<TelemetryLayout>,
+    /// Reset requests (operator → daemon), if taken
+    /// (`realtime.reset_by_frame`).
+    pub reset: Option<ResetLayout>,
     /// SYNC sent by the daemon to trigger a cycle (as CANopen's 0x080).
     pub sync: Option<FrameId>,
     /// The largest counter step accepted as lost frames ([`Sequence`]).
@@ -455,8 +497,7 @@ impl Layouts {
     pub fn default_fd() -> Layouts {
         let u8_at = |bit| Signal::plain(bit, 8, Kind::Unsigned);
         let f64_at = |bit| Signal::plain(bit, 64, Kind::Float64);
-        // CRC-16 (E2E Profile 5) in each frame's last two bytes but the
-        // status frame's, whose are its 7th and 8th.
+        // CRC-16 (E2E Profile 5) in each frame's last two bytes.
         let msg = |id, len: u8| Message {
             id: FrameId::standard(id),
             len,
@@ -500,6 +541,10 @@ impl Layouts {
                 tau_star: Signal::plain(64, 32, Kind::Float32),
                 saturated: Signal::plain(96, 1, Kind::Unsigned),
             }),
+            reset: Some(ResetLayout {
+                msg: msg(0x160, 8),
+                counter: Some(u8_at(0)),
+            }),
             sync: Some(FrameId::standard(0x080)),
             max_delta_counter: MAX_DELTA_COUNTER,
         }
@@ -516,6 +561,9 @@ impl Layouts {
         f(&mut self.status.msg);
         if let Some(t) = &mut self.telemetry {
             f(&mut t.msg);
+        }
+        if let Some(r) = &mut self.reset {
+            f(&mut r.msg);
         }
     }
 
@@ -578,6 +626,13 @@ impl Layouts {
                     ("tau_star", t.tau_star),
                     ("saturated", t.saturated),
                 ],
+            ));
+        }
+        if let Some(r) = &self.reset {
+            out.push((
+                "reset",
+                r.msg,
+                [opt("counter", r.counter)].into_iter().flatten().collect(),
             ));
         }
         // The CRC, as the signal it is, for the checks that signals fit

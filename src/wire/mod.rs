@@ -14,8 +14,8 @@ mod signal;
 pub use e2e::{CrcKind, E2e};
 pub use layout::{
     DaemonState, EncoderLayout, EncoderSample, ForceAssembler, ForceLayout, ForcePart, ForceSample,
-    Layouts, MAX_DELTA_COUNTER, Message, NamedMessage, RESYNC_FRAMES, Sequence, Status,
-    StatusLayout, Telemetry, TelemetryLayout, TorqueCommand, TorqueLayout,
+    Layouts, MAX_DELTA_COUNTER, Message, NamedMessage, RESYNC_FRAMES, ResetLayout, ResetRequest,
+    Sequence, Status, StatusLayout, Telemetry, TelemetryLayout, TorqueCommand, TorqueLayout,
 };
 pub use signal::{ByteOrder, Kind, Signal};
 
