@@ -21,12 +21,15 @@
 //! checks do that part.
 
 use super::FrameId;
-use crc::{CRC_8_AUTOSAR, CRC_8_SAE_J1850, CRC_16_IBM_3740, CRC_32_AUTOSAR, Crc};
+use super::MAX_PAYLOAD;
+use crc::{CRC_8_AUTOSAR, CRC_8_SAE_J1850, CRC_16_IBM_3740, CRC_32_AUTOSAR, Crc, Table};
 
-const CRC8_SAE_J1850: Crc<u8> = Crc::<u8>::new(&CRC_8_SAE_J1850);
-const CRC8_H2F: Crc<u8> = Crc::<u8>::new(&CRC_8_AUTOSAR);
-const CRC16: Crc<u16> = Crc::<u16>::new(&CRC_16_IBM_3740);
-const CRC32: Crc<u32> = Crc::<u32>::new(&CRC_32_AUTOSAR);
+// Slice-by-16 tables (built at compile time): a frame's CRC is most of
+// the cost of decoding it.
+const CRC8_SAE_J1850: Crc<u8, Table<16>> = Crc::<u8, Table<16>>::new(&CRC_8_SAE_J1850);
+const CRC8_H2F: Crc<u8, Table<16>> = Crc::<u8, Table<16>>::new(&CRC_8_AUTOSAR);
+const CRC16: Crc<u16, Table<16>> = Crc::<u16, Table<16>>::new(&CRC_16_IBM_3740);
+const CRC32: Crc<u32, Table<16>> = Crc::<u32, Table<16>>::new(&CRC_32_AUTOSAR);
 
 /// The CRC algorithm.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
@@ -70,27 +73,22 @@ impl E2e {
     /// The CRC of `payload` (its CRC bytes taken as zero) for frame `id`.
     /// The payload must [`fit`](Self::fits) the CRC.
     pub fn compute(&self, id: FrameId, payload: &[u8]) -> u32 {
+        // One run over a copy: the payload, its CRC bytes zeroed, then the
+        // data id.
+        let mut buf = [0u8; MAX_PAYLOAD + 4];
+        let len = payload.len().min(MAX_PAYLOAD);
+        buf[..len].copy_from_slice(&payload[..len]);
         let (start, end) = self.span();
-        let (before, rest) = payload.split_at(start.min(payload.len()));
-        let after = rest.get(end - start..).unwrap_or(&[]);
-        let zeros = [0u8; 4];
-        let gap = &zeros[..self.kind.width()];
-        let data_id = id.id.to_le_bytes();
-        macro_rules! digest {
-            ($crc:expr) => {{
-                let mut d = $crc.digest();
-                d.update(before);
-                d.update(gap);
-                d.update(after);
-                d.update(&data_id);
-                u32::from(d.finalize())
-            }};
+        if let Some(gap) = buf.get_mut(start..end.min(len)) {
+            gap.fill(0);
         }
+        buf[len..len + 4].copy_from_slice(&id.id.to_le_bytes());
+        let data = &buf[..len + 4];
         match self.kind {
-            CrcKind::Crc8SaeJ1850 => digest!(CRC8_SAE_J1850),
-            CrcKind::Crc8H2f => digest!(CRC8_H2F),
-            CrcKind::Crc16 => digest!(CRC16),
-            CrcKind::Crc32 => digest!(CRC32),
+            CrcKind::Crc8SaeJ1850 => u32::from(CRC8_SAE_J1850.checksum(data)),
+            CrcKind::Crc8H2f => u32::from(CRC8_H2F.checksum(data)),
+            CrcKind::Crc16 => u32::from(CRC16.checksum(data)),
+            CrcKind::Crc32 => CRC32.checksum(data),
         }
     }
 

@@ -129,24 +129,77 @@ impl Signal {
         mask
     }
 
-    /// The raw bits of the signal in `data`.
-    fn get(&self, data: &[u8]) -> u64 {
-        (0..self.bits()).fold(0u64, |raw, i| match self.position(i, data.len()) {
-            Some(p) if data[p / 8] & (1 << (p % 8)) != 0 => raw | (1 << i),
-            _ => raw,
-        })
+    /// The bytes the signal spans in a payload of `len` bytes, first and
+    /// last, and where its least significant bit lies in them read as one
+    /// number (little-endian for Intel, big-endian for Motorola); `None`
+    /// if it leaves the payload.
+    fn span(&self, len: usize) -> Option<(usize, usize, u32)> {
+        let (n, start) = (self.bits().max(1), u32::from(self.start_bit));
+        let (first, bit) = (start / 8, start % 8);
+        let (last, shift) = match self.order {
+            ByteOrder::Intel => ((start + n - 1) / 8, bit),
+            ByteOrder::Motorola => {
+                // The MSB at `bit` of the first byte, then down through
+                // the next bytes: contiguous in the big-endian number.
+                let last = first + n.saturating_sub(bit + 1).div_ceil(8);
+                (last, 8 * (last - first) + bit + 1 - n)
+            }
+        };
+        let (first, last) = (first as usize, last as usize);
+        (last < len).then_some((first, last, shift))
     }
 
-    /// Writes the raw bits of the signal into `data`.
+    /// The bytes `first..=last` of `data` as one number in the signal's
+    /// byte order (at most 9 bytes: 64 bits and a partial byte).
+    fn word(&self, data: &[u8], first: usize, last: usize) -> u128 {
+        let bytes = data.get(first..=last).unwrap_or(&[]).iter();
+        match self.order {
+            ByteOrder::Intel => bytes.rev().fold(0, |w, &b| w << 8 | u128::from(b)),
+            ByteOrder::Motorola => bytes.fold(0, |w, &b| w << 8 | u128::from(b)),
+        }
+    }
+
+    /// The raw bits of the signal in `data`. A signal that leaves the
+    /// payload (which validation refuses) is read bit by bit, its missing
+    /// bits zero.
+    fn get(&self, data: &[u8]) -> u64 {
+        match self.span(data.len()) {
+            Some((first, last, shift)) => {
+                (self.word(data, first, last) >> shift) as u64 & self.ones()
+            }
+            None => (0..self.bits()).fold(0u64, |raw, i| match self.position(i, data.len()) {
+                Some(p) if data[p / 8] & (1 << (p % 8)) != 0 => raw | (1 << i),
+                _ => raw,
+            }),
+        }
+    }
+
+    /// Writes the raw bits of the signal into `data`, leaving the others.
+    /// A signal that leaves the payload is written bit by bit, where it
+    /// is inside.
     fn put(&self, data: &mut [u8], raw: u64) {
-        for i in 0..self.bits() {
-            if let Some(p) = self.position(i, data.len()) {
-                if raw & (1 << i) != 0 {
-                    data[p / 8] |= 1 << (p % 8);
-                } else {
-                    data[p / 8] &= !(1 << (p % 8));
+        let Some((first, last, shift)) = self.span(data.len()) else {
+            for i in 0..self.bits() {
+                if let Some(p) = self.position(i, data.len()) {
+                    if raw & (1 << i) != 0 {
+                        data[p / 8] |= 1 << (p % 8);
+                    } else {
+                        data[p / 8] &= !(1 << (p % 8));
+                    }
                 }
             }
+            return;
+        };
+        let mask = u128::from(self.ones()) << shift;
+        let word = self.word(data, first, last) & !mask | u128::from(raw & self.ones()) << shift;
+        let bytes = (last - first + 1) as u32;
+        for (k, b) in data[first..=last].iter_mut().enumerate() {
+            let k = k as u32;
+            let from_lsb = match self.order {
+                ByteOrder::Intel => k,
+                ByteOrder::Motorola => bytes - 1 - k,
+            };
+            *b = (word >> (8 * from_lsb)) as u8;
         }
     }
 
@@ -358,5 +411,48 @@ mod tests {
         let c = motorola(7, 8).mask(8);
         assert_eq!(a[0] & b[0], 0);
         assert_ne!(a[0] & c[0], 0);
+    }
+
+    #[test]
+    fn the_word_at_a_time_path_reads_and_writes_the_bits_dbc_numbering_names() {
+        // Against the bit-by-bit definition ([`Signal::position`]) for
+        // every signal that fits a 16-byte payload, in both orders.
+        let mut seed = 0x9e37_79b9_7f4a_7c15u64;
+        let mut next = || {
+            seed ^= seed << 13;
+            seed ^= seed >> 7;
+            seed ^= seed << 17;
+            seed
+        };
+        for order in [ByteOrder::Intel, ByteOrder::Motorola] {
+            for start_bit in 0..128u16 {
+                for length in 1..=64u8 {
+                    let s = Signal {
+                        order,
+                        ..Signal::plain(start_bit, length, Kind::Unsigned)
+                    };
+                    if !s.fits(16) {
+                        assert!(s.span(16).is_none(), "{s:?}");
+                        continue;
+                    }
+                    let data: Vec<u8> = (0..16).map(|_| next() as u8).collect();
+                    let want = (0..s.bits()).fold(0u64, |raw, i| {
+                        let p = s.position(i, 16).unwrap();
+                        raw | u64::from(data[p / 8] >> (p % 8) & 1) << i
+                    });
+                    assert_eq!(s.get(&data), want, "{s:?}");
+                    let raw = next() & s.ones();
+                    let mut put = data.clone();
+                    s.put(&mut put, raw);
+                    let mut bitwise = data.clone();
+                    for i in 0..s.bits() {
+                        let p = s.position(i, 16).unwrap();
+                        bitwise[p / 8] &= !(1 << (p % 8));
+                        bitwise[p / 8] |= ((raw >> i & 1) as u8) << (p % 8);
+                    }
+                    assert_eq!(put, bitwise, "{s:?}");
+                }
+            }
+        }
     }
 }
