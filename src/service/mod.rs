@@ -23,7 +23,7 @@ pub mod state;
 
 use crate::bus::{Bus, BusError, Event, SocketCan};
 use crate::canopen::SyncProducer;
-use crate::config::daemon::Trigger;
+use crate::config::daemon::{FaultScope, Trigger};
 use crate::config::{ConfigError, DaemonConfig, load_daemon};
 use crate::daemon::run::{BusLoop, Control, LoopEvent, RunError, RunStats, Timing};
 use crate::daemon::{JointLoop, Record, rt, telemetry};
@@ -488,9 +488,28 @@ impl<C: Clock> Joints<'_, C> {
                 if parts.is_empty() {
                     parts.push("latched".to_owned());
                 }
+                // Under fault_scope = "joint" the others may run on: say
+                // which, so that nobody takes the arm for powerless.
+                let running: Vec<&str> = self
+                    .config
+                    .joints
+                    .iter()
+                    .zip(&self.latched)
+                    .filter(|(_, l)| l.is_none())
+                    .map(|(j, _)| j.name.as_str())
+                    .collect();
+                let torque = match (self.config.fault_scope, running.is_empty()) {
+                    (FaultScope::Joint, false) => format!(
+                        "zero torque on the faulted; not stopped: {} (fault_scope = \"joint\")",
+                        running.join(", ")
+                    ),
+                    _ => "zero torque".to_owned(),
+                };
+                let by_frame = self.config.joints.iter().any(|j| j.layouts.reset.is_some());
                 format!(
-                    "fault: {}; zero torque; send SIGUSR1 to reset",
-                    parts.join("; ")
+                    "fault: {}; {torque}; send SIGUSR1{} to reset",
+                    parts.join("; "),
+                    if by_frame { " or a reset frame" } else { "" }
                 )
             }
         }
@@ -991,4 +1010,61 @@ fn reload_config(path: &Path, running: &DaemonConfig, applied: Option<u32>) -> O
         new.telemetry_decimation
     );
     Some(new.telemetry_decimation)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// config/arm3.toml under `scope`, reset frames heard if `by_frame`,
+    /// elbow latched: the `STATUS=` text of the arm in fault.
+    fn status_with_elbow_latched(scope: &str, by_frame: bool) -> String {
+        let root = Path::new(env!("CARGO_MANIFEST_DIR"));
+        let text = std::fs::read_to_string(root.join("config/arm3.toml"))
+            .unwrap_or_default()
+            .replacen(
+                "fault_scope = \"arm\"",
+                &format!("fault_scope = {scope:?}"),
+                1,
+            )
+            .replacen(
+                "reset_by_frame = false",
+                &format!("reset_by_frame = {by_frame}"),
+                1,
+            );
+        let config = crate::config::RawDaemon::parse(&text)
+            .ok()
+            .and_then(|r| r.validate(root).ok())
+            .unwrap_or_else(|| panic!("arm3.toml under {scope}"));
+        let mut latched = vec![None; 3];
+        latched[1] = Some(Latched {
+            fault: Fault::PositionLimit(3.0),
+            since: "2026-12-13T12:00:00Z".to_owned(),
+            cycle: Some(500),
+        });
+        let joints = Joints {
+            config: &config,
+            clock: &SystemClock,
+            latched,
+            refused: vec![None; 3],
+        };
+        joints.status_text(Some(DaemonState::Fault))
+    }
+
+    #[test]
+    fn the_status_says_which_joints_still_have_torque() {
+        let arm = status_with_elbow_latched("arm", false);
+        assert!(arm.starts_with("fault: elbow: "), "{arm}");
+        assert!(
+            arm.ends_with("; zero torque; send SIGUSR1 to reset"),
+            "{arm}"
+        );
+        let joint = status_with_elbow_latched("joint", true);
+        assert!(
+            joint.ends_with(
+                "; zero torque on the faulted; not stopped: shoulder, wrist (fault_scope = \"joint\"); send SIGUSR1 or a reset frame to reset"
+            ),
+            "{joint}"
+        );
+    }
 }
