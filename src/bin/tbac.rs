@@ -1,14 +1,10 @@
 //! `tbac`: offline tools for the torque-bounded admittance controller.
 
-use anyhow::Context;
 use clap::{Parser, Subcommand};
-use std::path::{Path, PathBuf};
+use std::path::PathBuf;
 use std::process::ExitCode;
-use tbac::bus::SocketCan;
-use tbac::config::{load_controller, load_scenario};
-use tbac::sim::Scenario;
-use tbac::tools::plot::{self, Format};
-use tbac::tools::sim;
+use tbac::config::load_controller;
+use tbac::tools::{self, plot::Scales, sim};
 
 #[derive(Parser)]
 #[command(
@@ -58,17 +54,19 @@ enum Command {
         #[arg(long)]
         joint: Option<String>,
     },
-    /// Run the daemon's loop against the simulated servo and sensor on a
-    /// scenario, in lock-step, over the in-process bus (or SocketCAN with
-    /// --iface), and write its telemetry and a plot.
+    /// Run the daemon's loop for every joint of its configuration, each
+    /// against its own simulated servo and sensor on a scenario, in
+    /// lock-step, over the in-process bus (or SocketCAN with --iface), and
+    /// write its telemetry and a plot of every joint.
     Demo {
         /// The daemon's configuration.
         #[arg(long, default_value = "config/vcan.toml")]
         config: PathBuf,
-        /// The scenario the servo and sensor simulate.
+        /// The scenario the servos and sensors simulate: one for every
+        /// joint, or NAME=FILE once per joint. The run lasts the shortest.
         #[arg(long, default_value = "config/scenarios/exp1.toml")]
-        scenario: PathBuf,
-        /// Override the controller variant.
+        scenario: Vec<String>,
+        /// Override every joint's controller variant.
         #[arg(long)]
         variant: Option<String>,
         /// Telemetry CSV.
@@ -81,29 +79,39 @@ enum Command {
         /// in-process bus.
         #[arg(long)]
         iface: Option<String>,
-        /// On a configuration with several joints, the one to run (one
-        /// joint at a time so far).
+        /// Run only this joint of the configuration.
         #[arg(long)]
         joint: Option<String>,
+        /// Give each joint's panels their own y-ranges (default: the same
+        /// quantity has the same range in every column).
+        #[arg(long)]
+        own_scales: bool,
     },
     /// Plot CSV files whose columns start t,qs,qx,tau,f,fd (tbac sim's,
-    /// the daemon's telemetry), side by side.
+    /// the daemon's telemetry), one column per file and joint (a `joint`
+    /// column splits a file).
     Plot {
         /// The CSV files.
         #[arg(required = true)]
         files: Vec<PathBuf>,
-        /// The scenario, for the shaded event periods.
-        #[arg(long)]
-        scenario: PathBuf,
-        /// The controller config, for the bounds of F.
+        /// The scenario, for the shaded event periods: one for every joint,
+        /// or NAME=FILE once per joint drawn.
+        #[arg(long, required = true)]
+        scenario: Vec<String>,
+        /// The controller config, for each joint's bounds of F.
         #[arg(long)]
         config: PathBuf,
         /// Where to draw (.svg or .png).
         #[arg(long)]
         out: PathBuf,
-        /// On a file with several [[joint]] entries, the joint's name.
+        /// Draw only this joint; a CSV without a joint column is this
+        /// joint's.
         #[arg(long)]
         joint: Option<String>,
+        /// Give each column its own y-ranges (default: the same quantity
+        /// has the same range in every column).
+        #[arg(long)]
+        own_scales: bool,
     },
     /// Run several variants on one scenario: a metrics table on stdout and,
     /// optionally, the runs side by side.
@@ -124,10 +132,15 @@ enum Command {
         /// On a file with several [[joint]] entries, the joint's name.
         #[arg(long)]
         joint: Option<String>,
+        /// Give each column its own y-ranges (default: the same quantity
+        /// has the same range in every column).
+        #[arg(long)]
+        own_scales: bool,
     },
 }
 
 fn run(cli: Cli) -> anyhow::Result<()> {
+    let scales = |own: bool| if own { Scales::Own } else { Scales::Shared };
     match cli.command {
         Command::Step {
             config,
@@ -135,7 +148,7 @@ fn run(cli: Cli) -> anyhow::Result<()> {
             joint,
         } => {
             let gains = load_controller(&config, variant.as_deref(), joint.as_deref())?;
-            tbac::tools::step::run(&gains, std::io::stdin().lock(), std::io::stdout().lock())?;
+            tools::step::run(&gains, std::io::stdin().lock(), std::io::stdout().lock())?;
         }
         Command::Sim {
             config,
@@ -145,160 +158,71 @@ fn run(cli: Cli) -> anyhow::Result<()> {
             plot,
             joint,
         } => {
-            let runs = run_and_plot(
-                &config,
-                joint.as_deref(),
-                &scenario,
-                variant.map(|v| vec![v]),
-                plot.as_deref(),
-            )?
-            .0;
-            let file = std::fs::File::create(&csv)
-                .with_context(|| format!("cannot create {}", csv.display()))?;
-            sim::write_csv(&runs[0].1, std::io::BufWriter::new(file))?;
+            let req = sim::Request {
+                config: &config,
+                joint: joint.as_deref(),
+                scenario: &scenario,
+                plot: plot.as_deref(),
+                scales: Scales::Shared,
+            };
+            sim::sim(&req, variant.as_deref(), &csv)?;
         }
         Command::Demo {
             config,
             scenario,
             variant,
             csv,
-            plot: plot_path,
+            plot,
             iface,
             joint,
-        } => demo(
-            &config,
-            joint.as_deref(),
-            &scenario,
-            variant.as_deref(),
-            &csv,
-            &plot_path,
-            iface.as_deref(),
-        )?,
+            own_scales,
+        } => {
+            let report = tools::demo::run(&tools::demo::Request {
+                config: &config,
+                scenarios: &scenario,
+                joint: joint.as_deref(),
+                variant: variant.as_deref(),
+                csv: &csv,
+                plot: &plot,
+                iface: iface.as_deref(),
+                scales: scales(own_scales),
+            })?;
+            eprintln!("{report}");
+        }
         Command::Plot {
             files,
             scenario,
             config,
             out,
             joint,
-        } => {
-            Format::of(&out)?;
-            let bounds = load_controller(&config, None, joint.as_deref())?.torque_bounds();
-            let sc = load_scenario(&scenario)?;
-            let series = files
-                .iter()
-                .map(|f| {
-                    let file = std::fs::File::open(f)
-                        .with_context(|| format!("cannot open {}", f.display()))?;
-                    let rows = plot::read_rows(file)
-                        .map_err(|e| anyhow::anyhow!("{}: {e}", f.display()))?;
-                    let label = f
-                        .file_stem()
-                        .map_or_else(String::new, |s| s.to_string_lossy().into_owned());
-                    Ok((label, rows))
-                })
-                .collect::<anyhow::Result<Vec<plot::Series>>>()?;
-            plot::plot(&out, &series, &sc, bounds)?;
-        }
+            own_scales,
+        } => tools::figure::plot_files(&tools::figure::Request {
+            files: &files,
+            config: &config,
+            scenarios: &scenario,
+            joint: joint.as_deref(),
+            out: &out,
+            scales: scales(own_scales),
+        })?,
         Command::Compare {
             config,
             scenario,
             variants,
             plot,
             joint,
+            own_scales,
         } => {
-            let (runs, scenario) = run_and_plot(
-                &config,
-                joint.as_deref(),
-                &scenario,
-                Some(variants),
-                plot.as_deref(),
-            )?;
-            sim::write_table(&runs, &scenario, std::io::stdout().lock())?;
+            let req = sim::Request {
+                config: &config,
+                joint: joint.as_deref(),
+                scenario: &scenario,
+                plot: plot.as_deref(),
+                scales: scales(own_scales),
+            };
+            sim::compare(&req, &variants, std::io::stdout().lock())?;
         }
     }
     Ok(())
-}
-
-/// `tbac demo`: the daemon loop against the simulated servo, for one
-/// joint (`joint` on a configuration with several).
-fn demo(
-    config: &Path,
-    joint: Option<&str>,
-    scenario: &Path,
-    variant: Option<&str>,
-    csv: &Path,
-    plot_path: &Path,
-    iface: Option<&str>,
-) -> anyhow::Result<()> {
-    Format::of(plot_path)?;
-    let mut cfg = tbac::config::load_daemon(config)?;
-    let chosen = cfg
-        .joint(joint)
-        .map_err(|e| anyhow::anyhow!("{}: {e}", config.display()))?;
-    cfg.joints = vec![chosen];
-    if let Some(v) = variant {
-        let joint = &mut cfg.joints[0];
-        joint.gains = joint.gains.with_variant(v.parse()?);
-    }
-    let sc = load_scenario(scenario)?;
-    let file =
-        std::fs::File::create(csv).with_context(|| format!("cannot create {}", csv.display()))?;
-    let out = std::io::BufWriter::new(file);
-    let (stats, latency, rows) = match iface {
-        None => {
-            let (a, b) = tbac::bus::loopback();
-            tbac::tools::demo::demo(&cfg, &sc, a, b, out)?
-        }
-        Some(name) => {
-            let l = &cfg.joints[0].layouts;
-            let daemon = SocketCan::open(name, cfg.fd, &cfg.joints[0].inputs())
-                .with_context(|| format!("cannot open {name}"))?;
-            let servo = SocketCan::open(name, cfg.fd, &[l.torque.msg.id])
-                .with_context(|| format!("cannot open {name}"))?;
-            tbac::tools::demo::demo(&cfg, &sc, daemon, servo, out)?
-        }
-    };
-    let bounds = cfg.joints[0].gains.torque_bounds();
-    let label = cfg.joints[0].gains.variant().name().to_owned();
-    plot::plot(plot_path, &[(label, rows)], &sc, bounds)?;
-    eprintln!(
-        "tbac demo: {} cycles ({} without their trigger), {} records dropped, {} foreign frames; telemetry in {}, plot in {}",
-        stats.cycles,
-        stats.silent_cycles,
-        stats.dropped_records,
-        stats.foreign_frames,
-        csv.display(),
-        plot_path.display()
-    );
-    eprintln!("tbac demo: trigger-to-torque latency {latency}");
-    Ok(())
-}
-
-/// Runs the members named in `names` (the config's variant if `None`) on
-/// the scenario and draws them into `plot` if given. A bad plot name fails
-/// before any work.
-fn run_and_plot(
-    config: &Path,
-    joint: Option<&str>,
-    scenario: &Path,
-    names: Option<Vec<String>>,
-    plot: Option<&Path>,
-) -> anyhow::Result<(Vec<sim::Run>, Scenario)> {
-    if let Some(path) = plot {
-        Format::of(path)?;
-    }
-    let gains = load_controller(config, None, joint)?;
-    let scenario = load_scenario(scenario)?;
-    let names = names.unwrap_or_else(|| vec![gains.variant().name().to_owned()]);
-    let runs = sim::run_members(&sim::members(&gains, &names)?, &scenario)?;
-    if let Some(path) = plot {
-        let series: Vec<plot::Series> = runs
-            .iter()
-            .map(|(label, run)| (label.clone(), run.iter().map(plot::Row::from).collect()))
-            .collect();
-        plot::plot(path, &series, &scenario, gains.torque_bounds())?;
-    }
-    Ok((runs, scenario))
 }
 
 fn main() -> ExitCode {

@@ -1,9 +1,18 @@
 //! Plots of closed-loop runs in the layout of the paper's Figs. 5–9: for
-//! each variant a column of three panels, positions (q_s, q_x), torque (τ
-//! with the bounds of 𝓕) and force (f with −f_d), the periods of the
-//! scenario's events shaded. SVG or PNG, chosen by the file's extension.
+//! each run (a variant, a file, a joint of the arm) a column of three
+//! panels, positions (q_s, q_x), torque (τ with the bounds of 𝓕) and force
+//! (f with −f_d), the periods of the scenario's events shaded. Columns wrap
+//! into a grid of at most [`GRID_COLUMNS`] a row; each panel's legend
+//! stands beside it, outside the data, and one band under the grid names
+//! the shaded events. The same quantity has the same y-range in every
+//! column unless asked otherwise ([`Scales`]), so columns compare at a
+//! glance. SVG or PNG, chosen by the file's extension.
+//!
+//! Also the one reader of run CSVs ([`read_joints`]): `tbac sim`'s and the
+//! daemon's telemetry, the latter split by its `joint` column.
 
 use crate::daemon::Record;
+use crate::sim::scenario::RawForce;
 use crate::sim::{Sample, Scenario};
 use plotters::coord::Shift;
 use plotters::prelude::*;
@@ -74,54 +83,261 @@ impl Row {
 /// telemetry alike, so that one reader plots both.
 pub const LEADING_COLUMNS: [&str; 6] = ["t", "qs", "qx", "tau", "f", "fd"];
 
-/// Reads the rows of a CSV whose leading columns are [`LEADING_COLUMNS`]
-/// (`tbac sim`'s and the daemon's telemetry); other columns are ignored.
-pub fn read_rows(input: impl std::io::Read) -> Result<Vec<Row>, String> {
-    let mut r = csv::Reader::from_reader(input);
-    let header = r.headers().map_err(|e| e.to_string())?.clone();
-    if header.iter().take(6).ne(LEADING_COLUMNS) {
-        return Err(format!(
-            "line 1: expected the columns to start t,qs,qx,tau,f,fd, found {}",
-            header.iter().collect::<Vec<_>>().join(",")
-        ));
-    }
-    r.records()
-        .map(|rec| {
-            let rec = rec.map_err(|e| e.to_string())?;
-            let line = rec.position().map_or(0, csv::Position::line);
-            let mut v = [0.0; 6];
-            for (slot, text) in v.iter_mut().zip(rec.iter()) {
-                *slot = text
-                    .parse()
-                    .map_err(|_| format!("line {line}: {text:?} is not a number"))?;
-            }
-            let [t, q_s, q_x, tau, f, f_d] = v;
-            Ok(Row {
-                t,
-                q_s,
-                q_x,
-                tau,
-                f,
-                f_d,
-            })
-        })
-        .collect()
+/// The column that names a row's joint in the daemon's telemetry.
+pub const JOINT_COLUMN: &str = "joint";
+
+/// Why a run CSV could not be read.
+#[derive(Debug, thiserror::Error)]
+pub enum ReadError {
+    /// Not CSV, or a row of the wrong length; the reader names the line.
+    #[error(transparent)]
+    Csv(#[from] csv::Error),
+    /// The header does not start with [`LEADING_COLUMNS`].
+    #[error("line 1: expected the columns to start t,qs,qx,tau,f,fd, found {found}")]
+    Header {
+        /// The header as found.
+        found: String,
+    },
+    /// A cell of the leading columns is not a number.
+    #[error("line {line}: {column} = {text:?} is not a number")]
+    Number {
+        /// The line, counted from 1 (the header).
+        line: u64,
+        /// The column's name.
+        column: &'static str,
+        /// The cell.
+        text: String,
+    },
 }
 
-/// A labelled line-up of rows: one column of the plot.
-pub type Series = (String, Vec<Row>);
+/// The rows of one joint in a run CSV.
+#[derive(Clone, Debug, PartialEq)]
+pub struct JointRows {
+    /// The joint's name from the `joint` column; `None` for a CSV without
+    /// one (`tbac sim`'s: a single joint).
+    pub joint: Option<String>,
+    /// Its rows, in the file's order.
+    pub rows: Vec<Row>,
+}
+
+/// Reads a CSV whose leading columns are [`LEADING_COLUMNS`] (`tbac sim`'s
+/// and the daemon's telemetry) into one [`JointRows`] per joint: split by
+/// the [`JOINT_COLUMN`] where the header has one, the joints in the order
+/// they first appear; else all rows as one. Other columns are ignored.
+pub fn read_joints(input: impl std::io::Read) -> Result<Vec<JointRows>, ReadError> {
+    let mut r = csv::Reader::from_reader(input);
+    let header = r.headers()?.clone();
+    if header
+        .iter()
+        .take(LEADING_COLUMNS.len())
+        .ne(LEADING_COLUMNS)
+    {
+        return Err(ReadError::Header {
+            found: header.iter().collect::<Vec<_>>().join(","),
+        });
+    }
+    let joint_at = header.iter().position(|h| h == JOINT_COLUMN);
+    let mut joints: Vec<JointRows> = Vec::new();
+    if joint_at.is_none() {
+        joints.push(JointRows {
+            joint: None,
+            rows: Vec::new(),
+        });
+    }
+    for rec in r.records() {
+        let rec = rec?;
+        let line = rec.position().map_or(0, csv::Position::line);
+        let mut v = [0.0; 6];
+        for ((slot, text), column) in v.iter_mut().zip(rec.iter()).zip(LEADING_COLUMNS) {
+            *slot = text.parse().map_err(|_| ReadError::Number {
+                line,
+                column,
+                text: text.to_owned(),
+            })?;
+        }
+        let [t, q_s, q_x, tau, f, f_d] = v;
+        let row = Row {
+            t,
+            q_s,
+            q_x,
+            tau,
+            f,
+            f_d,
+        };
+        let name = joint_at.and_then(|k| rec.get(k));
+        let k = match joints.iter().position(|j| j.joint.as_deref() == name) {
+            Some(k) => k,
+            None => {
+                joints.push(JointRows {
+                    joint: name.map(str::to_owned),
+                    rows: Vec::new(),
+                });
+                joints.len() - 1
+            }
+        };
+        joints[k].rows.push(row);
+    }
+    Ok(joints)
+}
+
+/// One column of a plot: a run, its label, its controller's 𝓕 and the
+/// scenario it ran (for the shading).
+#[derive(Clone, Debug)]
+pub struct Column<'a> {
+    /// The title over the column, e.g. `cPABC` or `telemetry · elbow`.
+    pub label: String,
+    /// The run.
+    pub rows: Vec<Row>,
+    /// 𝓕 = [torque_min, torque_max] [Nm] of the run's controller.
+    pub bounds: (f64, f64),
+    /// The scenario, for the shaded event periods.
+    pub scenario: &'a Scenario,
+}
+
+/// Whether the columns share their axes' ranges.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
+pub enum Scales {
+    /// The same quantity (position, torque, force) has the same y-range in
+    /// every column, their union, and the time axes are equal: columns
+    /// compare at a glance.
+    #[default]
+    Shared,
+    /// Each column's axes fit its own run.
+    Own,
+}
 
 /// Points per line at most; longer runs are reduced to the min and max of
 /// each bucket, so spikes (contact bounces) survive.
 const MAX_POINTS: usize = 1500;
 
-/// Colours of the shaded periods, as the paper labels them: A on the
-/// sensor, B on the link, C link held, and the force command.
-const SHADES: [(RGBColor, &str); 4] = [
-    (RGBColor(80, 140, 255), "sensor force (A)"),
-    (RGBColor(255, 90, 90), "link force (B)"),
-    (RGBColor(255, 170, 0), "link held (C)"),
-    (RGBColor(60, 180, 90), "force command"),
+/// At most this many columns in a row of the grid; more wrap.
+pub const GRID_COLUMNS: usize = 3;
+
+/// A column's size [px]: its three panels and their legends.
+const CELL: (u32, u32) = (600, 760);
+
+/// Width of the legend beside each panel [px].
+const LEGEND_WIDTH: u32 = 96;
+
+/// Height of the band under the grid that names the shaded events [px].
+const BAND_HEIGHT: u32 = 40;
+
+const FONT: &str = "sans-serif";
+
+/// A kind of event a scenario shades: its colour, its name in the
+/// legend and its periods [s].
+struct Shade {
+    color: RGBColor,
+    name: &'static str,
+    periods: fn(&Scenario) -> Vec<(f64, f64)>,
+}
+
+/// The kinds of event, in the paper's words: A on the sensor, B on the
+/// link, C link held, and the force command.
+const SHADES: [Shade; 4] = [
+    Shade {
+        color: RGBColor(80, 140, 255),
+        name: "sensor force (A)",
+        periods: |s| spans(&s.get().sensor_force),
+    },
+    Shade {
+        color: RGBColor(255, 90, 90),
+        name: "link force (B)",
+        periods: |s| spans(&s.get().link_force),
+    },
+    Shade {
+        color: RGBColor(255, 170, 0),
+        name: "link held (C)",
+        periods: |s| {
+            s.get()
+                .link_hold
+                .iter()
+                .map(|h| (h.start_s, h.end_s))
+                .collect()
+        },
+    },
+    Shade {
+        color: RGBColor(60, 180, 90),
+        name: "force command",
+        periods: |s| spans(&s.get().force_command),
+    },
+];
+
+/// The periods of force events [s].
+fn spans(events: &[RawForce]) -> Vec<(f64, f64)> {
+    events.iter().map(|e| (e.start_s, e.end_s)).collect()
+}
+
+/// How a period is shaded: light enough that the lines stay readable.
+const SHADE_ALPHA: f64 = 0.14;
+
+/// The colour of the 𝓕 bound lines.
+const BOUNDS_COLOR: RGBColor = RGBColor(0, 150, 0);
+
+/// A line of a panel: its legend, colour, width and value.
+struct Line {
+    label: &'static str,
+    color: RGBColor,
+    /// [px]: q_s is drawn wider, so that q_x on it leaves it visible.
+    width: u32,
+    value: fn(&Row) -> f64,
+}
+
+/// A panel: its axis, lines and whether it shows 𝓕.
+struct Panel {
+    y_label: &'static str,
+    lines: &'static [Line],
+    bounds: bool,
+}
+
+/// The three panels of a column, top to bottom, as in the paper.
+const PANELS: [Panel; 3] = [
+    Panel {
+        y_label: "position [rad]",
+        lines: &[
+            Line {
+                label: "q_s",
+                color: BLUE,
+                width: 2,
+                value: |r| r.q_s,
+            },
+            Line {
+                label: "q_x",
+                width: 1,
+                color: RED,
+                value: |r| r.q_x,
+            },
+        ],
+        bounds: false,
+    },
+    Panel {
+        y_label: "torque [Nm]",
+        lines: &[Line {
+            label: "τ",
+            color: BLACK,
+            width: 1,
+            value: |r| r.tau,
+        }],
+        bounds: true,
+    },
+    Panel {
+        y_label: "force [Nm]",
+        lines: &[
+            Line {
+                label: "f",
+                width: 1,
+                color: BLUE,
+                value: |r| r.f,
+            },
+            Line {
+                label: "−f_d",
+                width: 1,
+                color: RED,
+                value: |r| -r.f_d,
+            },
+        ],
+        bounds: false,
+    },
 ];
 
 /// The file formats a plot can be written in.
@@ -145,166 +361,225 @@ impl Format {
     }
 }
 
-/// Draws `runs` side by side into `path`; `torque_bounds` is 𝓕 [Nm].
-pub fn plot(
-    path: &Path,
-    runs: &[Series],
-    scenario: &Scenario,
-    torque_bounds: (f64, f64),
-) -> Result<(), PlotError> {
-    let columns = u32::try_from(runs.len().max(1)).unwrap_or(1);
-    let size = (520 * columns, 780);
-    let fail = |e: String| PlotError::Draw {
+/// Draws `columns` into `path`, in a grid of at most [`GRID_COLUMNS`] a
+/// row, their axes as `scales` says.
+pub fn plot(path: &Path, columns: &[Column<'_>], scales: Scales) -> Result<(), PlotError> {
+    let format = Format::of(path)?;
+    let n = columns.len().max(1);
+    let across = n.min(GRID_COLUMNS);
+    let down = n.div_ceil(GRID_COLUMNS);
+    let px = |k: usize| u32::try_from(k).unwrap_or(u32::MAX);
+    let size = (
+        CELL.0.saturating_mul(px(across)),
+        CELL.1.saturating_mul(px(down)) + BAND_HEIGHT,
+    );
+    let ranges = Ranges::of(columns, scales);
+    let fail = |message: String| PlotError::Draw {
         path: path.to_owned(),
-        message: e,
+        message,
     };
-    match path.extension().and_then(|e| e.to_str()) {
-        Some("svg") => draw(
+    match format {
+        Format::Svg => draw(
             SVGBackend::new(path, size).into_drawing_area(),
-            runs,
-            scenario,
-            torque_bounds,
-        )
-        .map_err(fail),
-        Some("png") => draw(
+            columns,
+            &ranges,
+            (down, across),
+        ),
+        Format::Png => draw(
             BitMapBackend::new(path, size).into_drawing_area(),
-            runs,
-            scenario,
-            torque_bounds,
-        )
-        .map_err(fail),
-        _ => Err(PlotError::Format(path.to_owned())),
+            columns,
+            &ranges,
+            (down, across),
+        ),
     }
+    .map_err(fail)
+}
+
+/// The axes' ranges of each column: time [s], then one y-range per panel.
+struct Ranges(Vec<(f64, [(f64, f64); 3])>);
+
+impl Ranges {
+    /// Each column's own ranges, or (shared) their union in every column.
+    fn of(columns: &[Column<'_>], scales: Scales) -> Ranges {
+        let own: Vec<(f64, [(f64, f64); 3])> = columns
+            .iter()
+            .map(|c| {
+                let t_end = c.rows.last().map_or(1.0, |r| r.t);
+                let y = PANELS.each_ref().map(|p| {
+                    let values = c
+                        .rows
+                        .iter()
+                        .flat_map(|r| p.lines.iter().map(move |l| (l.value)(r)))
+                        .chain(
+                            p.bounds
+                                .then_some([c.bounds.0, c.bounds.1])
+                                .into_iter()
+                                .flatten(),
+                        );
+                    span(values)
+                });
+                (t_end, y)
+            })
+            .collect();
+        let padded = |(t_end, y): (f64, [(f64, f64); 3])| (t_end, y.map(pad));
+        match scales {
+            Scales::Own => Ranges(own.into_iter().map(padded).collect()),
+            Scales::Shared => {
+                let all = own
+                    .iter()
+                    .copied()
+                    .reduce(|(ta, ya), (tb, yb)| {
+                        let mut y = ya;
+                        for (u, v) in y.iter_mut().zip(yb) {
+                            *u = (u.0.min(v.0), u.1.max(v.1));
+                        }
+                        (ta.max(tb), y)
+                    })
+                    .map(padded);
+                Ranges(all.map_or_else(Vec::new, |a| vec![a; own.len()]))
+            }
+        }
+    }
+}
+
+/// The smallest and largest of `values`, (∞, −∞) for none.
+fn span(values: impl Iterator<Item = f64>) -> (f64, f64) {
+    values.fold((f64::INFINITY, f64::NEG_INFINITY), |(lo, hi), v| {
+        (lo.min(v), hi.max(v))
+    })
+}
+
+/// A range with a margin of 8 % (1 m-unit at least), so lines do not run
+/// along the frame; [-1, 1] for an empty one.
+fn pad((lo, hi): (f64, f64)) -> (f64, f64) {
+    if !(lo.is_finite() && hi.is_finite()) {
+        return (-1.0, 1.0);
+    }
+    let pad = ((hi - lo) * 0.08).max(1e-3);
+    (lo - pad, hi + pad)
 }
 
 fn draw<DB: DrawingBackend>(
     root: DrawingArea<DB, Shift>,
-    runs: &[Series],
-    scenario: &Scenario,
-    bounds: (f64, f64),
+    columns: &[Column<'_>],
+    ranges: &Ranges,
+    grid: (usize, usize),
 ) -> Result<(), String> {
     let e = |e: DrawingAreaErrorKind<DB::ErrorType>| e.to_string();
     root.fill(&WHITE).map_err(e)?;
-    let columns = root.split_evenly((1, runs.len().max(1)));
-    for (area, (label, run)) in columns.iter().zip(runs) {
-        let area = area.titled(label, ("sans-serif", 22)).map_err(e)?;
-        let panels = area.split_evenly((3, 1));
-        let t_end = run.last().map_or(1.0, |s| s.t);
-        let position: [Line<'_>; 2] = [
-            ("q_s", BLUE, &|r: &Row| r.q_s),
-            ("q_x", RED, &|r: &Row| r.q_x),
-        ];
-        panel(
-            &panels[0],
-            "position [rad]",
-            t_end,
-            run,
-            scenario,
-            &position,
-            None,
-        )
-        .map_err(e)?;
-        let torque: [Line<'_>; 1] = [("tau", BLACK, &|r: &Row| r.tau)];
-        panel(
-            &panels[1],
-            "torque [Nm]",
-            t_end,
-            run,
-            scenario,
-            &torque,
-            Some(bounds),
-        )
-        .map_err(e)?;
-        let force: [Line<'_>; 2] = [
-            ("f", BLUE, &|r: &Row| r.f),
-            ("-f_d", RED, &|r: &Row| -r.f_d),
-        ];
-        panel(&panels[2], "force [Nm]", t_end, run, scenario, &force, None).map_err(e)?;
+    let height = root.dim_in_pixel().1;
+    let (cells, band) = root.split_vertically(height.saturating_sub(BAND_HEIGHT));
+    let cells = cells.split_evenly(grid);
+    for ((cell, column), (t_end, y)) in cells.iter().zip(columns).zip(&ranges.0) {
+        let area = cell.titled(&column.label, (FONT, 22)).map_err(e)?;
+        for ((panel_area, spec), y) in area.split_evenly((3, 1)).iter().zip(&PANELS).zip(y) {
+            panel(panel_area, spec, column, *t_end, *y).map_err(e)?;
+        }
     }
+    shading_legend(&band, columns, ranges).map_err(e)?;
     root.present().map_err(e)
 }
 
-/// A line of a panel: its legend, colour and value.
-type Line<'a> = (&'a str, RGBColor, &'a dyn Fn(&Row) -> f64);
-
-/// One panel: the lines, the event shading and, for torque, the bounds.
+/// One panel: the event shading, for torque the bounds of 𝓕, the lines,
+/// and beside the data its legend.
 fn panel<DB: DrawingBackend>(
     area: &DrawingArea<DB, Shift>,
-    y_label: &str,
+    spec: &Panel,
+    column: &Column<'_>,
     t_end: f64,
-    run: &[Row],
-    scenario: &Scenario,
-    lines: &[Line<'_>],
-    bounds: Option<(f64, f64)>,
+    (y0, y1): (f64, f64),
 ) -> Result<(), DrawingAreaErrorKind<DB::ErrorType>> {
-    let values = run
-        .iter()
-        .flat_map(|s| lines.iter().map(move |(_, _, f)| f(s)))
-        .chain(bounds.into_iter().flat_map(|(lo, hi)| [lo, hi]));
-    let (lo, hi) = values.fold((f64::INFINITY, f64::NEG_INFINITY), |(lo, hi), v| {
-        (lo.min(v), hi.max(v))
-    });
-    let pad = ((hi - lo) * 0.08).max(1e-3);
-    let (y0, y1) = if lo.is_finite() {
-        (lo - pad, hi + pad)
-    } else {
-        (-1.0, 1.0)
-    };
-    let mut chart = ChartBuilder::on(area)
+    let width = area.dim_in_pixel().0;
+    let (data, legend) = area.split_horizontally(width.saturating_sub(LEGEND_WIDTH));
+    let mut chart = ChartBuilder::on(&data)
         .margin(6)
-        .x_label_area_size(28)
+        .x_label_area_size(40)
         .y_label_area_size(58)
         .build_cartesian_2d(0.0..t_end, y0..y1)?;
     chart
         .configure_mesh()
         .x_desc("t [s]")
-        .y_desc(y_label)
+        .y_desc(spec.y_label)
         .light_line_style(WHITE.mix(0.0))
         .draw()?;
-
-    let sc = scenario.get();
-    let periods = [
-        sc.sensor_force
-            .iter()
-            .map(|e| (e.start_s, e.end_s))
-            .collect::<Vec<_>>(),
-        sc.link_force.iter().map(|e| (e.start_s, e.end_s)).collect(),
-        sc.link_hold.iter().map(|h| (h.start_s, h.end_s)).collect(),
-        sc.force_command
-            .iter()
-            .map(|e| (e.start_s, e.end_s))
-            .collect(),
-    ];
-    for ((color, _), spans) in SHADES.iter().zip(&periods) {
-        chart.draw_series(spans.iter().map(|&(a, b)| {
-            Rectangle::new([(a, y0), (b.min(t_end), y1)], color.mix(0.12).filled())
+    for shade in &SHADES {
+        chart.draw_series((shade.periods)(column.scenario).into_iter().map(|(a, b)| {
+            Rectangle::new(
+                [(a, y0), (b.min(t_end), y1)],
+                shade.color.mix(SHADE_ALPHA).filled(),
+            )
         }))?;
     }
-    if let Some((lo, hi)) = bounds {
-        for b in [lo, hi] {
-            chart.draw_series(LineSeries::new(
+    for line in spec.lines {
+        chart.draw_series(LineSeries::new(
+            decimate(&column.rows, line.value),
+            line.color.stroke_width(line.width),
+        ))?;
+    }
+    let bounds_style = BOUNDS_COLOR.stroke_width(1);
+    if spec.bounds {
+        for b in [column.bounds.0, column.bounds.1] {
+            chart.draw_series(DashedLineSeries::new(
                 [(0.0, b), (t_end, b)],
-                GREEN.mix(0.8).stroke_width(1),
+                6,
+                4,
+                bounds_style,
             ))?;
         }
     }
-    for &(label, color, value) in lines {
-        chart
-            .draw_series(LineSeries::new(decimate(run, value), color.stroke_width(1)))?
-            .label(label)
-            .legend(move |(x, y)| PathElement::new([(x, y), (x + 16, y)], color));
+    // Beside the data, one entry a line: a stroke and its name; the bounds
+    // last, dashed as drawn (𝓕 is not in every font a PNG is drawn with).
+    let entries = spec
+        .lines
+        .iter()
+        .map(|l| (l.label, l.color.stroke_width(2), false))
+        .chain(spec.bounds.then_some(("F bounds", bounds_style, true)));
+    for (k, (label, style, dashed)) in entries.enumerate() {
+        let y = 18 + 22 * i32::try_from(k).unwrap_or(0);
+        let strokes: &[(i32, i32)] = if dashed {
+            &[(4, 12), (18, 26)]
+        } else {
+            &[(4, 26)]
+        };
+        for &(a, b) in strokes {
+            legend.draw(&PathElement::new([(a, y), (b, y)], style))?;
+        }
+        legend.draw(&Text::new(label, (32, y - 8), (FONT, 15)))?;
     }
-    chart
-        .configure_series_labels()
-        .position(SeriesLabelPosition::UpperRight)
-        .background_style(WHITE.mix(0.8))
-        .border_style(BLACK)
-        .draw()
+    Ok(())
+}
+
+/// The band under the grid: a swatch and a name for every kind of event
+/// that some column shades within its time axis.
+fn shading_legend<DB: DrawingBackend>(
+    band: &DrawingArea<DB, Shift>,
+    columns: &[Column<'_>],
+    ranges: &Ranges,
+) -> Result<(), DrawingAreaErrorKind<DB::ErrorType>> {
+    let present = SHADES.iter().filter(|s| {
+        columns.iter().zip(&ranges.0).any(|(c, (t_end, _))| {
+            (s.periods)(c.scenario)
+                .iter()
+                .any(|&(start, _)| start < *t_end)
+        })
+    });
+    let mut x = 70;
+    for shade in present {
+        let swatch = [(x, 10), (x + 28, 28)];
+        band.draw(&Rectangle::new(
+            swatch,
+            shade.color.mix(SHADE_ALPHA).filled(),
+        ))?;
+        band.draw(&Rectangle::new(swatch, shade.color.stroke_width(1)))?;
+        band.draw(&Text::new(shade.name, (x + 34, 11), (FONT, 16)))?;
+        x += 200;
+    }
+    Ok(())
 }
 
 /// (t, value) for a line, reduced to the min and max of each bucket when
 /// the run is longer than [`MAX_POINTS`].
-fn decimate(run: &[Row], value: &dyn Fn(&Row) -> f64) -> Vec<(f64, f64)> {
+fn decimate(run: &[Row], value: fn(&Row) -> f64) -> Vec<(f64, f64)> {
     let bucket = run.len().div_ceil(MAX_POINTS).max(1);
     if bucket == 1 {
         return run.iter().map(|s| (s.t, value(s))).collect();
@@ -324,4 +599,81 @@ fn decimate(run: &[Row], value: &dyn Fn(&Row) -> f64) -> Vec<(f64, f64)> {
             if lo.0 <= hi.0 { [lo, hi] } else { [hi, lo] }
         })
         .collect()
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn a_telemetry_csv_is_split_by_joint_in_the_order_they_appear() {
+        let csv = "t,qs,qx,tau,f,fd,state,joint\n\
+                   0.0,1,2,3,4,5,1,elbow\n\
+                   0.0,6,7,8,9,10,1,wrist\n\
+                   0.001,11,12,13,14,15,1,elbow\n";
+        let joints = read_joints(csv.as_bytes()).unwrap();
+        let names: Vec<_> = joints.iter().map(|j| j.joint.as_deref()).collect();
+        assert_eq!(names, [Some("elbow"), Some("wrist")]);
+        assert_eq!(joints[0].rows.len(), 2);
+        assert_eq!(joints[0].rows[1].t, 0.001);
+        assert_eq!(joints[0].rows[1].f_d, 15.0);
+        assert_eq!(joints[1].rows[0].q_s, 6.0);
+    }
+
+    #[test]
+    fn a_csv_without_a_joint_column_is_one_joint_and_bad_cells_are_named() {
+        let joints = read_joints("t,qs,qx,tau,f,fd,ux\n0,1,2,3,4,5,6\n".as_bytes()).unwrap();
+        assert_eq!(joints.len(), 1);
+        assert_eq!(joints[0].joint, None);
+        assert_eq!(joints[0].rows.len(), 1);
+        let empty = read_joints("t,qs,qx,tau,f,fd\n".as_bytes()).unwrap();
+        assert_eq!(empty[0].rows.len(), 0);
+        let err = read_joints("t,qs,qx,tau,f,fd\n0,1,x,3,4,5\n".as_bytes()).unwrap_err();
+        assert_eq!(err.to_string(), "line 2: qx = \"x\" is not a number");
+        let err = read_joints("t,q,qx,tau,f,fd\n".as_bytes()).unwrap_err();
+        assert!(err.to_string().contains("found t,q,qx"), "{err}");
+    }
+
+    fn scenario() -> Scenario {
+        crate::sim::RawScenario::parse("duration_s = 1.0\n[plant]\ninertia = 1.0\ndamping = 0.0\n")
+            .unwrap()
+            .validate()
+            .unwrap()
+    }
+
+    fn column(scenario: &Scenario, tau: f64, t_end: f64, bounds: (f64, f64)) -> Column<'_> {
+        let row = |t| Row {
+            t,
+            q_s: 0.0,
+            q_x: 0.0,
+            tau,
+            f: 0.0,
+            f_d: 0.0,
+        };
+        Column {
+            label: String::new(),
+            rows: vec![row(0.0), row(t_end)],
+            bounds,
+            scenario,
+        }
+    }
+
+    #[test]
+    fn shared_scales_are_the_union_of_the_columns_and_own_scales_are_not() {
+        let sc = scenario();
+        let columns = [
+            column(&sc, 1.0, 2.0, (-7.5, 7.5)),
+            column(&sc, 9.0, 4.0, (-3.0, 3.0)),
+        ];
+        let shared = Ranges::of(&columns, Scales::Shared);
+        assert_eq!(shared.0.len(), 2);
+        assert_eq!(shared.0[0], shared.0[1]);
+        assert_eq!(shared.0[0].0, 4.0);
+        // Torque: from 𝓕's −7.5 of the first to τ = 9 of the second.
+        assert_eq!(shared.0[0].1[1], pad((-7.5, 9.0)));
+        let own = Ranges::of(&columns, Scales::Own);
+        assert_eq!(own.0[0].1[1], pad((-7.5, 7.5)));
+        assert_eq!(own.0[1].1[1], pad((-3.0, 9.0)));
+        assert_eq!(own.0[1].0, 4.0);
+    }
 }

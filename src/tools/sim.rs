@@ -1,10 +1,13 @@
 //! `tbac sim` and `tbac compare`: closed-loop runs of the simulator, as CSV,
 //! a metrics table and plots in the layout of the paper's figures.
 
+use crate::config::{ConfigError, load_controller, load_scenario};
 use crate::control::{GainParams, Gains, UnknownVariant, Variant};
 use crate::sim::metrics::{Metrics, metrics};
 use crate::sim::{Sample, Scenario, SimError, simulate};
+use crate::tools::plot::{self, Column, Format, PlotError, Row, Scales};
 use std::io::Write;
+use std::path::{Path, PathBuf};
 
 /// The CSV columns: the fixed first six, then the rest of a sample.
 pub const CSV_HEADER: [&str; 14] = [
@@ -24,9 +27,27 @@ pub const CSV_HEADER: [&str; 14] = [
     "f_contact",
 ];
 
-/// Why a run could not be written.
+/// Why a run could not be made or written.
 #[derive(Debug, thiserror::Error)]
 pub enum SimToolError {
+    /// The controller's configuration or the scenario cannot be read or
+    /// is invalid.
+    #[error(transparent)]
+    Config(#[from] ConfigError),
+    /// A variant name is not one.
+    #[error(transparent)]
+    Variant(#[from] UnknownVariant),
+    /// The plot.
+    #[error(transparent)]
+    Plot(#[from] PlotError),
+    /// The CSV file cannot be created.
+    #[error("cannot create {}: {error}", path.display())]
+    Create {
+        /// The file.
+        path: PathBuf,
+        /// What the OS said.
+        error: std::io::Error,
+    },
     /// The simulation stopped.
     #[error(transparent)]
     Sim(#[from] SimError),
@@ -168,6 +189,75 @@ pub fn write_table(
         writeln!(out, "{line}")?;
     }
     Ok(())
+}
+
+/// What `tbac sim` and `tbac compare` are asked to run.
+#[derive(Clone, Copy, Debug)]
+pub struct Request<'a> {
+    /// A file with a `[controller]` table, or the daemon's.
+    pub config: &'a Path,
+    /// On a file with several joints, the joint.
+    pub joint: Option<&'a str>,
+    /// The scenario.
+    pub scenario: &'a Path,
+    /// Where to draw the runs side by side, if anywhere.
+    pub plot: Option<&'a Path>,
+    /// The plot's axes.
+    pub scales: Scales,
+}
+
+/// `tbac sim`: runs `variant` (the configuration's if `None`) and writes
+/// the run as CSV to `csv` (and the plot). A bad plot name fails before
+/// any work.
+pub fn sim(req: &Request<'_>, variant: Option<&str>, csv: &Path) -> Result<(), SimToolError> {
+    let names = variant.map(|v| [v.to_owned()]);
+    let (runs, _) = run_and_plot(req, names.as_ref().map(<[String; 1]>::as_slice))?;
+    let file = std::fs::File::create(csv).map_err(|error| SimToolError::Create {
+        path: csv.to_owned(),
+        error,
+    })?;
+    // One name, one run.
+    let run = runs.first().map_or(&[][..], |(_, run)| run.as_slice());
+    write_csv(run, std::io::BufWriter::new(file))
+}
+
+/// `tbac compare`: runs every member named in `variants` and writes their
+/// metrics table to `out` (and the plot).
+pub fn compare(
+    req: &Request<'_>,
+    variants: &[String],
+    out: impl Write,
+) -> Result<(), SimToolError> {
+    let (runs, scenario) = run_and_plot(req, Some(variants))?;
+    write_table(&runs, &scenario, out)
+}
+
+/// Runs the members named in `names` (the configuration's variant if
+/// `None`) on the scenario and draws them side by side if asked.
+fn run_and_plot(
+    req: &Request<'_>,
+    names: Option<&[String]>,
+) -> Result<(Vec<Run>, Scenario), SimToolError> {
+    if let Some(path) = req.plot {
+        Format::of(path)?;
+    }
+    let gains = load_controller(req.config, None, req.joint)?;
+    let scenario = load_scenario(req.scenario)?;
+    let own = [gains.variant().name().to_owned()];
+    let runs = run_members(&members(&gains, names.unwrap_or(&own))?, &scenario)?;
+    if let Some(path) = req.plot {
+        let columns: Vec<Column<'_>> = runs
+            .iter()
+            .map(|(label, run)| Column {
+                label: label.clone(),
+                rows: run.iter().map(Row::from).collect(),
+                bounds: gains.torque_bounds(),
+                scenario: &scenario,
+            })
+            .collect();
+        plot::plot(path, &columns, req.scales)?;
+    }
+    Ok((runs, scenario))
 }
 
 #[cfg(test)]
