@@ -217,7 +217,7 @@ pub const GRID_COLUMNS: usize = 3;
 const CELL: (u32, u32) = (600, 760);
 
 /// Width of the legend beside each panel [px].
-const LEGEND_WIDTH: u32 = 96;
+const LEGEND_WIDTH: u32 = 104;
 
 /// Height of the band under the grid that names the shaded events [px].
 const BAND_HEIGHT: u32 = 40;
