@@ -824,17 +824,31 @@ fn the_tools_take_one_joint_of_several_by_name() {
     let (ok, err) = tbac(&["sim", "--csv", csv_arg, "--joint", "elbow"]);
     assert!(ok, "{err}");
     assert!(std::fs::read_to_string(&csv).unwrap().lines().count() > 1000);
-    // The demo runs one joint at a time so far, and says so.
+    // The demo runs every joint, or the one named.
     let plot = dir.path().join("demo.svg");
     let demo = ["demo", "--csv", csv_arg, "--plot", plot.to_str().unwrap()];
+    // The joints in the telemetry's last column.
+    let joints = || {
+        let text = std::fs::read_to_string(&csv).unwrap();
+        let names: std::collections::BTreeSet<String> = text
+            .lines()
+            .skip(1)
+            .filter_map(|l| l.rsplit(',').next().map(str::to_owned))
+            .collect();
+        names.into_iter().collect::<Vec<_>>()
+    };
     let (ok, err) = tbac(&demo);
+    assert!(ok, "{err}");
+    assert_eq!(joints(), ["elbow", "shoulder"]);
+    let (ok, err) = tbac(&[&demo[..], &["--joint", "shoulder"]].concat());
+    assert!(ok, "{err}");
+    assert_eq!(joints(), ["shoulder"]);
+    let (ok, err) = tbac(&[&demo[..], &["--joint", "knee"]].concat());
     assert!(!ok);
     assert!(
         err.contains(
-            "the configuration has the joints \"shoulder\", \"elbow\": choose one with --joint"
+            "--joint \"knee\": no such joint; the configuration has \"shoulder\", \"elbow\""
         ),
         "{err}"
     );
-    let (ok, err) = tbac(&[&demo[..], &["--joint", "shoulder"]].concat());
-    assert!(ok, "{err}");
 }
