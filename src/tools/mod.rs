@@ -1,9 +1,10 @@
-//! The offline commands of the `tbac` binary, as functions over paths,
-//! readers and writers: the binary only parses arguments.
+//! The commands of the `tbac` and `tbac-sim` binaries, as functions over
+//! paths, readers and writers: the binaries only parse arguments.
 
 pub mod demo;
 pub mod figure;
 pub mod joints;
 pub mod plot;
 pub mod sim;
+pub mod simulator;
 pub mod step;
