@@ -259,6 +259,28 @@ proptest! {
         }
     }
 
+    /// Retuning at any step of a closed-loop run, to any other gains of
+    /// the same period and any variant: the state re-seated by
+    /// `State::reseated` gives, under the new gains, the τ* the old gains
+    /// would have given (to round-off), so τ does not jump but for the new
+    /// 𝓕's projection. (Not to a pure damper, K = L = 0: it has no static
+    /// torque to carry the old one.)
+    #[test]
+    fn retuning_keeps_the_torque_of_the_step(p in gains_params(), q in gains_params(), tr in trace()) {
+        let q = GainParams { period_s: p.period_s, ..q };
+        prop_assume!(q.kp > 0.0 || q.ki > 0.0);
+        for (from, to) in Variant::ALL.into_iter().zip(Variant::ALL.into_iter().rev()) {
+            let (old, new) = (Gains::new(from, p).unwrap(), Gains::new(to, q).unwrap());
+            run(&old, &tr, |g, s, i, _, d| {
+                let (_, e) = s.reseated(g, &new, i).step(&new, i).unwrap();
+                let scale = tau_scale(g, s, i) + tau_scale(&new, s, i);
+                assert!(close(e.tau_star, d.tau_star, scale), "{from}->{to}: {} vs {}", e.tau_star, d.tau_star);
+                let bounded = d.tau_star.clamp(q.torque_min, q.torque_max);
+                assert!(close(e.tau, bounded, scale), "{from}->{to}: {} vs {bounded}", e.tau);
+            });
+        }
+    }
+
     /// Where τ* ∈ 𝓕, cP is exactly (38) and cPA is exactly (66).
     #[test]
     fn unsaturated_cp_is_the_conventional_controller(p in gains_params(), tr in trace()) {

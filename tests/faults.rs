@@ -175,7 +175,7 @@ fn against_the_loop_with(
             s.torques.push(l.torque.decode(&f).unwrap());
         }
     }
-    let safety = s.cfg.joints[0].safety.clone();
+    let safety = s.cfg.joints[0].safety;
     for t in &s.torques {
         assert!(
             t.torque_nm.is_finite()

@@ -591,3 +591,64 @@ fn a_loop_that_panics_leaves_zero_torque_the_drive_accepts_and_an_unclean_end() 
     let text = std::fs::read_to_string(state.join("tbacd.state")).unwrap();
     assert!(!text.contains("stopped"), "{text}");
 }
+
+#[test]
+fn a_reload_tightens_the_torque_bound_live_and_refuses_a_looser_limit() {
+    let dir = tempfile::tempdir().unwrap();
+    let cfg = config(dir.path(), "enabled");
+    let original = std::fs::read_to_string(&cfg.0).unwrap();
+    // 𝓕 and the hard limits from ±7.5 / ±8 Nm down to ±2.5 / ±2.6 Nm.
+    let tighter = original
+        .replacen(
+            "torque_min = -7.5\ntorque_max = 7.5",
+            "torque_min = -2.5\ntorque_max = 2.5",
+            1,
+        )
+        .replacen("torque_min = -8.0 ", "torque_min = -2.6 ", 1)
+        .replacen("torque_max = 8.0", "torque_max = 2.6", 1);
+    assert_ne!(tighter, original);
+    // Back to the original limits: looser than the running ones.
+    let looser = original.clone();
+    // A load of −3 Nm on the link from 0.1 s: the joint holds it with +3 Nm.
+    let load = "[[link_force]]\nstart_s = 0.1\nend_s = 1.6\nvalue = -3.0\nrise_s = 0.1\n";
+    let (mut tightened, mut loosened) = (false, false);
+    let seen = run(&cfg, &scenario(1.6, load), None, |t, requests, _, _| {
+        if t > Duration::from_millis(700) && !tightened {
+            tightened = true;
+            std::fs::write(&cfg.0, &tighter).unwrap();
+            requests.reload.store(true, Ordering::Release);
+        }
+        if t > Duration::from_millis(1100) && !loosened {
+            loosened = true;
+            std::fs::write(&cfg.0, &looser).unwrap();
+            requests.reload.store(true, Ordering::Release);
+        }
+    });
+    let on = enabled(&seen);
+    assert!(!seen.has_status("fault"), "{:?}", seen.statuses());
+    // Before: the load needs more than the new bound. (The real-time
+    // servo on a loaded machine makes the torque's course vary: the claims
+    // are bounds, the bumplessness is tests/retune.rs's.)
+    let ms = Duration::from_millis;
+    assert!(
+        on.iter().any(|(t, c)| *t < ms(700) && c.torque_nm > 2.5),
+        "{on:?}"
+    );
+    // After: from a moment before the second, refused, reload on, every
+    // torque within the new bound to the end, some of them on it.
+    let last_outside = on
+        .iter()
+        .rposition(|(_, c)| c.torque_nm.abs() > 2.5 + 1e-12)
+        .map_or(Duration::ZERO, |i| on[i].0);
+    assert!(
+        last_outside > ms(700) - ms(10) && last_outside < ms(1100),
+        "the last torque outside ±2.5 Nm at {last_outside:?}"
+    );
+    assert!(
+        on.iter()
+            .any(|(t, c)| *t > ms(1100) && (c.torque_nm.abs() - 2.5).abs() < 1e-12),
+        "{on:?}"
+    );
+    // No torque command leaves the hard limits the run started with.
+    assert!(on.iter().all(|(_, c)| c.torque_nm.abs() <= 8.0));
+}

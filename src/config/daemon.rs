@@ -539,7 +539,7 @@ pub enum ForceAtReset {
 }
 
 /// Validated `[safety]`.
-#[derive(Clone, Debug, PartialEq)]
+#[derive(Clone, Copy, Debug, PartialEq)]
 pub struct Safety {
     /// [Nm].
     pub torque_min: f64,
@@ -582,6 +582,76 @@ pub struct Safety {
     pub velocity_agreement: Option<f64>,
     /// What the drive's status bits mean (`[drive]`'s `status_*`).
     pub drive_status: StatusMasks,
+}
+
+impl Safety {
+    /// The keys in which `new` is not at least as strict as these limits:
+    /// a wider range, a larger maximum, a later staleness fault, fewer
+    /// zero frames, a check dropped, or a change with no "stricter" (the
+    /// fault reaction, what a reset does with a force, the status bits'
+    /// meanings). A live reload takes tightened limits only.
+    pub fn loosened_by(&self, new: &Safety) -> impl Iterator<Item = &'static str> + use<> {
+        // An optional check: dropped, or its limit raised, is looser.
+        let opt = |old: Option<f64>, new: Option<f64>| match (old, new) {
+            (Some(o), Some(n)) => n > o,
+            (Some(_), None) => true,
+            (None, _) => false,
+        };
+        [
+            ("torque_min", new.torque_min < self.torque_min),
+            ("torque_max", new.torque_max > self.torque_max),
+            (
+                "torque_rate_max",
+                new.torque_rate_max > self.torque_rate_max,
+            ),
+            ("position_min", new.position_min < self.position_min),
+            ("position_max", new.position_max > self.position_max),
+            ("velocity_max", new.velocity_max > self.velocity_max),
+            ("force_max", new.force_max > self.force_max),
+            (
+                "encoder_stale_cycles",
+                new.encoder_stale_cycles > self.encoder_stale_cycles,
+            ),
+            (
+                "force_stale_cycles",
+                new.force_stale_cycles > self.force_stale_cycles,
+            ),
+            (
+                "deadline_misses_max",
+                new.deadline_misses_max > self.deadline_misses_max,
+            ),
+            ("fault_reaction", new.fault_reaction != self.fault_reaction),
+            (
+                "zero_repeat_cycles",
+                new.zero_repeat_cycles < self.zero_repeat_cycles,
+            ),
+            (
+                "reset_with_force",
+                new.force_at_reset != self.force_at_reset,
+            ),
+            ("refused_max", new.refused_max > self.refused_max),
+            (
+                "refused_window_cycles",
+                new.refused_window_cycles < self.refused_window_cycles,
+            ),
+            (
+                "encoder_stale_s",
+                opt(self.encoder_stale_s, new.encoder_stale_s),
+            ),
+            ("force_stale_s", opt(self.force_stale_s, new.force_stale_s)),
+            (
+                "acceleration_max",
+                opt(self.acceleration_max, new.acceleration_max),
+            ),
+            (
+                "velocity_agreement",
+                opt(self.velocity_agreement, new.velocity_agreement),
+            ),
+            ("drive status bits", new.drive_status != self.drive_status),
+        ]
+        .into_iter()
+        .filter_map(|(key, looser)| looser.then_some(key))
+    }
 }
 
 /// The most joints one loop serves (one interface).

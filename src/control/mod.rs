@@ -140,6 +140,39 @@ impl State {
         self.q_s_prev
     }
 
+    /// The state to take step `input` from when the gains change from
+    /// `from` to `to` at this step, so that the step's τ* under `to` is the
+    /// one `from` would give: bumpless retuning. τ* is affine in the
+    /// integral a (slope L) and in the proxy q_x (slope K + L T, the
+    /// feed-forward and the proxy's velocity do not depend on it), so one
+    /// of them is re-seated: a when `to` has an integral (L > 0), else q_x
+    /// when it has a spring (K > 0, the proxy's rest point moves by the
+    /// spring's share of the change). A pure damper (K = L = 0) has no
+    /// static torque to carry over: the state is kept. So is `self` when
+    /// either step would fail or the re-seated state would not be finite.
+    /// The torque of the step is then τ* projected onto `to`'s 𝓕.
+    pub fn reseated(self, from: &Gains, to: &Gains, input: Input) -> State {
+        let (Ok((_, old)), Ok((_, new))) = (self.step(from, input), self.step(to, input)) else {
+            return self;
+        };
+        let gap = old.tau_star - new.tau_star;
+        let spring = to.k_hat - to.kd_over_t;
+        let seated = if to.ki > 0.0 {
+            State {
+                a: self.a + gap / to.ki,
+                ..self
+            }
+        } else if spring > 0.0 {
+            State {
+                q_x: self.q_x + gap / spring,
+                ..self
+            }
+        } else {
+            self
+        };
+        if seated.is_finite() { seated } else { self }
+    }
+
     fn is_finite(&self) -> bool {
         self.q_x.is_finite()
             && self.u_x.is_finite()

@@ -14,7 +14,7 @@ pub mod run;
 pub mod telemetry;
 
 use crate::canopen::drive::{Cia402, DriveFrame};
-use crate::config::daemon::{ForceAtReset, Joint, REFUSED_MAX};
+use crate::config::daemon::{ForceAtReset, Joint, REFUSED_MAX, Safety};
 use crate::control::{Gains, Input, State};
 use crate::safety::{BusFault, Fault, InputKind, Monitor, Refusal};
 use crate::wire::{
@@ -177,6 +177,10 @@ pub struct JointLoop {
     missed: u64,
     /// The last reset request's counter: the same again is a repeat.
     last_reset_counter: Option<u64>,
+    /// Gains and limits a live reload gave, taken together at the next
+    /// step (bumpless): a watchdog tick before it still holds the last
+    /// torque, which the new limits might not.
+    pending: Option<(Gains, Safety)>,
 }
 
 impl JointLoop {
@@ -186,7 +190,7 @@ impl JointLoop {
             layouts: joint.layouts,
             drive: joint.drive.map(Cia402::new),
             gains: joint.gains,
-            monitor: Monitor::new(joint.safety.clone(), period_s),
+            monitor: Monitor::new(joint.safety, period_s),
             encoder_seq: Sequence::new(joint.layouts.max_delta_counter),
             force_seq: Sequence::new(joint.layouts.max_delta_counter),
             force_asm: ForceAssembler::default(),
@@ -207,6 +211,7 @@ impl JointLoop {
             refusals: [Refusals::default(); 2],
             missed: 0,
             last_reset_counter: None,
+            pending: None,
         }
     }
 
@@ -334,6 +339,39 @@ impl JointLoop {
             return Ok(Accepted::Reset);
         }
         Ok(Accepted::NotMine)
+    }
+
+    /// A live reload: new gains and limits, between cycles. The limits
+    /// must be at least as strict as the running ones, and the period the
+    /// same, or nothing changes and the key is named. A running joint
+    /// takes both at its next step, from a state re-seated so that τ does
+    /// not jump ([`State::reseated`]); one that is not running takes them
+    /// at once (it starts at rest anyway).
+    pub fn retune(&mut self, gains: Gains, safety: Safety) -> Result<(), &'static str> {
+        if gains.period_s() != self.gains.period_s() {
+            return Err("controller.period_s");
+        }
+        if let Some(key) = self.monitor.limits().loosened_by(&safety).next() {
+            return Err(key);
+        }
+        self.pending = Some((gains, safety));
+        if self.controller.is_none() {
+            self.take_pending(None);
+        }
+        Ok(())
+    }
+
+    /// Takes a reload's gains and limits, re-seating `state` for the step
+    /// `input` if the joint runs; the state to step from.
+    fn take_pending(&mut self, stepping: Option<(State, Input)>) -> Option<State> {
+        let Some((gains, safety)) = self.pending.take() else {
+            return stepping.map(|(s, _)| s);
+        };
+        // Checked when it was asked for: tighter or equal.
+        let _ = self.monitor.tighten(safety);
+        let seated = stepping.map(|(s, input)| s.reseated(&self.gains, &gains, input));
+        self.gains = gains;
+        seated
     }
 
     /// Asks the monitor to clear its fault; see [`Monitor::reset`].
@@ -506,13 +544,16 @@ impl JointLoop {
                 f_d: self.f_d * ramp,
             };
             let state = self.controller.or_else(|| State::at_rest(self.last_q));
+            let state = self.take_pending(state.map(|s| (s, input)));
             if let Some(Ok((next, d))) = state.map(|s| s.step(&self.gains, input)) {
                 self.controller = Some(next);
                 diag = Some(d);
             }
         } else {
-            // Not running: the controller restarts at rest when it may.
+            // Not running: the controller restarts at rest when it may,
+            // with the gains a reload gave.
             self.controller = None;
+            self.take_pending(None);
             self.running_cycles = 0;
         }
         let proposed = if step {

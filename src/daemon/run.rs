@@ -75,6 +75,17 @@ pub enum LoopEvent {
         /// The cycle they rose in.
         cycle: u64,
     },
+    /// A live reload's gains and limits reached joint `joint` at the
+    /// start of cycle `cycle`, or were refused (the key named: a limit
+    /// looser than the running one).
+    Retuned {
+        /// Index of the joint.
+        joint: usize,
+        /// The cycle.
+        cycle: u64,
+        /// Why not, if not.
+        refused: Option<&'static str>,
+    },
     /// A reset request was refused for joint `joint`.
     ResetRefused {
         /// Index of the joint.
@@ -169,6 +180,19 @@ pub struct Control {
     pub state: AtomicU8,
     /// Events for the log.
     pub events: ArrayQueue<LoopEvent>,
+    /// A live reload's new gains and limits, taken at the next cycle.
+    pub retune: ArrayQueue<Retune>,
+}
+
+/// New gains and limits for one joint, from a live reload (SIGHUP).
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct Retune {
+    /// Index of the joint.
+    pub joint: usize,
+    /// Its gains.
+    pub gains: crate::control::Gains,
+    /// Its limits: at least as strict as the running ones.
+    pub safety: crate::config::daemon::Safety,
 }
 
 impl Default for Control {
@@ -180,6 +204,7 @@ impl Default for Control {
             ticks: AtomicU64::new(0),
             state: AtomicU8::new(DaemonState::Starting as u8),
             events: ArrayQueue::new(256),
+            retune: ArrayQueue::new(MAX_JOINTS),
         }
     }
 }
@@ -631,6 +656,17 @@ impl<'a, B: Bus> BusLoop<'a, B> {
         let n = self.stats.cycles;
         let mut fatal = false;
         let arm = self.fault_scope == FaultScope::Arm;
+        // A reload's gains and limits, at the cycle boundary.
+        while let Some(r) = control.retune.pop() {
+            if let Some(j) = self.joints.get_mut(r.joint) {
+                let refused = j.retune(r.gains, r.safety).err();
+                let _ = control.events.push(LoopEvent::Retuned {
+                    joint: r.joint,
+                    cycle: n,
+                    refused,
+                });
+            }
+        }
         let signalled = control.reset.swap(false, Ordering::AcqRel);
         let framed = std::mem::take(&mut self.reset_frames);
         if signalled || framed != 0 {

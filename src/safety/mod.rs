@@ -388,6 +388,19 @@ impl Monitor {
         }
     }
 
+    /// Takes `new` limits if none is looser than the ones it checks (a
+    /// live reload tightens only); else keeps its own and names the first
+    /// looser key.
+    pub fn tighten(&mut self, new: Safety) -> Result<(), &'static str> {
+        match self.limits.loosened_by(&new).next() {
+            Some(key) => Err(key),
+            None => {
+                self.limits = new;
+                Ok(())
+            }
+        }
+    }
+
     /// Says whether the drive may be given torque, before
     /// [`Monitor::observe`]: Starting goes to Running only once it may.
     pub fn set_drive_ready(&mut self, ready: bool) {
@@ -907,7 +920,7 @@ mod tests {
         };
         // Not ready (a CiA 402 drive before Operation enabled): the
         // required bit is not asked for yet, and no start.
-        let mut m = Monitor::new(l.clone(), T);
+        let mut m = Monitor::new(l, T);
         m.set_drive_ready(false);
         cycle(&mut m, 0x0040);
         assert_eq!((m.state(), m.may_start()), (DaemonState::Starting, true));
@@ -943,7 +956,7 @@ mod tests {
             ..enc(q)
         };
         let start = |l: &Safety| {
-            let mut m = Monitor::new(l.clone(), T);
+            let mut m = Monitor::new(*l, T);
             for k in 0..3 {
                 let e = moving(0.001 * f64::from(k), 1.0);
                 m.observe(Some((&e, None)), Some(&force(0.0)), false, None, None);
@@ -1120,7 +1133,7 @@ mod tests {
             0..20u8,
         ), 1..300)) {
             let l = limits(FaultReaction::Zero);
-            let mut m = Monitor::new(l.clone(), T);
+            let mut m = Monitor::new(l, T);
             let mut prev = 0.0;
             for (q, f, missed, tau, action) in cycles {
                 m.observe(q.map(enc).as_ref().map(|e| (e, None)), f.map(force).as_ref(), missed && action < 4, None, None);

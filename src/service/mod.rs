@@ -25,7 +25,7 @@ use crate::bus::{Bus, BusError, Event, SocketCan};
 use crate::canopen::SyncProducer;
 use crate::config::daemon::{FaultScope, Trigger};
 use crate::config::{ConfigError, DaemonConfig, load_daemon};
-use crate::daemon::run::{BusLoop, Control, LoopEvent, RunError, RunStats, Timing};
+use crate::daemon::run::{BusLoop, Control, LoopEvent, Retune, RunError, RunStats, Timing};
 use crate::daemon::{JointLoop, Record, rt, telemetry};
 use crate::safety::{Fault, StartLatch};
 use crate::wire::{DaemonState, Frame, FrameId, TorqueCommand};
@@ -425,6 +425,22 @@ impl<C: Clock> Joints<'_, C> {
                     "joint {}: the drive warns: status bits {bits:#x} (drive.status_warning) at cycle {cycle}",
                     name(joint)
                 ),
+                LoopEvent::Retuned {
+                    joint,
+                    cycle,
+                    refused: None,
+                } => tracing::info!(
+                    "joint {}: the reloaded gains and limits in effect from cycle {cycle}",
+                    name(joint)
+                ),
+                LoopEvent::Retuned {
+                    joint,
+                    refused: Some(key),
+                    ..
+                } => tracing::error!(
+                    "joint {}: the loop refused the reload ({key}); the running gains and limits stay",
+                    name(joint)
+                ),
                 LoopEvent::ResetRefused { joint, why, by } => {
                     tracing::warn!("joint {}: reset refused: {why} ({by})", name(joint));
                     self.refused[joint] = Some(why.to_string());
@@ -635,6 +651,8 @@ impl Service {
         }
 
         let mut writer = TelemetryWriter::default();
+        // The configuration as reloads have changed it.
+        let mut live = self.config.clone();
         let (mut ready, mut stopping, mut last_state) = (false, false, None);
         let mut last_ticks = 0;
         let mut last_watchdog: Option<Instant> = None;
@@ -656,8 +674,7 @@ impl Service {
                 control.reset.store(true, Ordering::Release);
             }
             if requests.reload.swap(false, Ordering::AcqRel)
-                && let Some(decimation) =
-                    reload_config(&self.path, joints.config, writer.decimation)
+                && let Some(decimation) = reload(&self.path, &mut live, &control)
             {
                 writer.decimation = Some(decimation);
             }
@@ -920,15 +937,172 @@ impl TelemetryWriter {
     }
 }
 
-/// A reload request: re-reads the configuration. Only
-/// `telemetry.decimation` is safe to change while the joint moves;
-/// anything else (gains, limits, layouts, timing, the bus) is refused, by
-/// name of what differs, until a restart. Returns the new decimation when
-/// it is to be applied.
-fn reload_config(path: &Path, running: &DaemonConfig, applied: Option<u32>) -> Option<u32> {
-    let mut running = running.clone();
-    running.telemetry_decimation = applied.unwrap_or(running.telemetry_decimation);
-    let running = &running;
+/// What a reload changes in the running daemon, as decided by
+/// [`plan_reload`].
+#[derive(Debug, Default, PartialEq)]
+struct ReloadPlan {
+    /// A new `telemetry.decimation`.
+    decimation: Option<u32>,
+    /// New gains and limits, one per joint whose `[controller]` or
+    /// `[safety]` changed.
+    retunes: Vec<Retune>,
+    /// What changed, a line each, for the log.
+    changes: Vec<String>,
+}
+
+/// `key old → new` for each of `pairs` that differs.
+fn changed<T: PartialEq + std::fmt::Display>(pairs: &[(&str, T, T)]) -> Vec<String> {
+    pairs
+        .iter()
+        .filter(|(_, old, new)| old != new)
+        .map(|(key, old, new)| format!("{key} {old} → {new}"))
+        .collect()
+}
+
+/// Decides a reload of `new` over the `live` configuration. Safe to change
+/// while the joints move, and applied at a cycle boundary: each joint's
+/// `[controller]` (gains, 𝓕, variant; bumplessly, [`State::reseated`])
+/// and `[safety]` limits made stricter, and `telemetry.decimation`.
+/// Everything else (the bus, the loop's timing and policies, the joints'
+/// names, frames, plants and drives, looser limits, the telemetry sinks
+/// and logging) needs a restart: then nothing is applied, and the
+/// refusal names each part.
+///
+/// [`State::reseated`]: crate::control::State::reseated
+fn plan_reload(live: &DaemonConfig, new: &DaemonConfig) -> Result<ReloadPlan, Vec<String>> {
+    let mut refused = Vec::new();
+    if (
+        &new.interface,
+        new.fd,
+        new.receive_buffer_bytes,
+        new.bitrate,
+        new.data_bitrate,
+        new.load_max_percent,
+    ) != (
+        &live.interface,
+        live.fd,
+        live.receive_buffer_bytes,
+        live.bitrate,
+        live.data_bitrate,
+        live.load_max_percent,
+    ) {
+        refused.push("[bus]".to_owned());
+    }
+    if (
+        new.period_s,
+        new.trigger,
+        new.priority,
+        new.cpu,
+        new.lock_memory,
+        new.require_rt,
+        new.start,
+        new.fault_scope,
+        &new.state_dir,
+    ) != (
+        live.period_s,
+        live.trigger,
+        live.priority,
+        live.cpu,
+        live.lock_memory,
+        live.require_rt,
+        live.start,
+        live.fault_scope,
+        &live.state_dir,
+    ) {
+        refused.push("[realtime]".to_owned());
+    }
+    if (&new.telemetry_file, new.telemetry_bus, &new.log_level)
+        != (&live.telemetry_file, live.telemetry_bus, &live.log_level)
+    {
+        refused.push("[telemetry] file or bus, [logging]".to_owned());
+    }
+    let names = |c: &DaemonConfig| c.joints.iter().map(|j| j.name.clone()).collect::<Vec<_>>();
+    if names(new) != names(live) {
+        refused.push("the joints' names or number".to_owned());
+    }
+    let mut plan = ReloadPlan::default();
+    for (i, (old, j)) in live.joints.iter().zip(&new.joints).enumerate() {
+        if (&j.layouts, j.plant, &j.drive) != (&old.layouts, old.plant, &old.drive) {
+            refused.push(format!("joint {}: [frames], [plant] or [drive]", j.name));
+        }
+        let looser: Vec<&str> = old.safety.loosened_by(&j.safety).collect();
+        if !looser.is_empty() {
+            refused.push(format!(
+                "joint {}: safety.{} looser than running (limits are only tightened live)",
+                j.name,
+                looser.join(", safety.")
+            ));
+        }
+        if (j.gains, j.safety) == (old.gains, old.safety) {
+            continue;
+        }
+        let (p, q) = (old.gains.params(), j.gains.params());
+        let mut what = changed(&[(
+            "variant",
+            old.gains.variant().name(),
+            j.gains.variant().name(),
+        )]);
+        what.extend(changed(&[
+            ("kp", p.kp, q.kp),
+            ("kd", p.kd, q.kd),
+            ("ki", p.ki, q.ki),
+            ("inertia_ff", p.inertia_ff, q.inertia_ff),
+            ("proxy_inertia", p.proxy_inertia, q.proxy_inertia),
+            ("proxy_damping", p.proxy_damping, q.proxy_damping),
+            ("proxy_friction", p.proxy_friction, q.proxy_friction),
+            ("torque_min", p.torque_min, q.torque_min),
+            ("torque_max", p.torque_max, q.torque_max),
+        ]));
+        let (a, b) = (&old.safety, &j.safety);
+        let limits = changed(&[
+            ("torque_min", a.torque_min, b.torque_min),
+            ("torque_max", a.torque_max, b.torque_max),
+            ("torque_rate_max", a.torque_rate_max, b.torque_rate_max),
+            ("position_min", a.position_min, b.position_min),
+            ("position_max", a.position_max, b.position_max),
+            ("velocity_max", a.velocity_max, b.velocity_max),
+            ("force_max", a.force_max, b.force_max),
+        ]);
+        let mut line = format!("joint {}:", j.name);
+        if !what.is_empty() {
+            line += &format!(" controller {}", what.join(", "));
+        }
+        if !limits.is_empty() || a != b {
+            line += &format!(
+                " safety {}",
+                if limits.is_empty() {
+                    "tightened".to_owned()
+                } else {
+                    limits.join(", ")
+                }
+            );
+        }
+        plan.changes.push(line);
+        plan.retunes.push(Retune {
+            joint: i,
+            gains: j.gains,
+            safety: j.safety,
+        });
+    }
+    if new.telemetry_decimation != live.telemetry_decimation {
+        plan.decimation = Some(new.telemetry_decimation);
+        plan.changes.push(format!(
+            "telemetry.decimation {} → {}",
+            live.telemetry_decimation, new.telemetry_decimation
+        ));
+    }
+    if refused.is_empty() {
+        Ok(plan)
+    } else {
+        Err(refused)
+    }
+}
+
+/// A reload request: re-reads the file at `path` and applies what
+/// [`plan_reload`] allows over `live`, which then follows: the new gains
+/// and limits go to the loop, to be taken at its next cycle. Returns the
+/// new decimation if it changed.
+fn reload(path: &Path, live: &mut DaemonConfig, control: &Control) -> Option<u32> {
     let new = match load_daemon(path) {
         Ok(new) => new,
         Err(e) => {
@@ -938,78 +1112,32 @@ fn reload_config(path: &Path, running: &DaemonConfig, applied: Option<u32>) -> O
             return None;
         }
     };
-    let mut rest = new.clone();
-    rest.telemetry_decimation = running.telemetry_decimation;
-    rest.warnings.clone_from(&running.warnings);
-    if rest != *running {
-        let mut differs = Vec::new();
-        if (
-            &rest.interface,
-            rest.fd,
-            rest.receive_buffer_bytes,
-            rest.bitrate,
-            rest.data_bitrate,
-            rest.load_max_percent,
-        ) != (
-            &running.interface,
-            running.fd,
-            running.receive_buffer_bytes,
-            running.bitrate,
-            running.data_bitrate,
-            running.load_max_percent,
-        ) {
-            differs.push("[bus]");
+    let plan = match plan_reload(live, &new) {
+        Ok(plan) => plan,
+        Err(refused) => {
+            tracing::warn!(
+                "SIGHUP: refused, needs a restart: {}; nothing applied",
+                refused.join("; ")
+            );
+            return None;
         }
-        if (
-            rest.period_s,
-            rest.trigger,
-            rest.priority,
-            rest.cpu,
-            rest.lock_memory,
-            rest.require_rt,
-            rest.start,
-            rest.fault_scope,
-            &rest.state_dir,
-        ) != (
-            running.period_s,
-            running.trigger,
-            running.priority,
-            running.cpu,
-            running.lock_memory,
-            running.require_rt,
-            running.start,
-            running.fault_scope,
-            &running.state_dir,
-        ) {
-            differs.push("[realtime]");
-        }
-        if rest.joints != running.joints {
-            differs.push("the joints ([controller], [safety], [frames], [plant])");
-        }
-        if (&rest.telemetry_file, rest.telemetry_bus, &rest.log_level)
-            != (
-                &running.telemetry_file,
-                running.telemetry_bus,
-                &running.log_level,
-            )
-        {
-            differs.push("[telemetry] file or bus, [logging]");
-        }
-        tracing::warn!(
-            "SIGHUP: refused, needs a restart: {}; nothing applied",
-            differs.join(", ")
-        );
-        return None;
-    }
-    if new.telemetry_decimation == running.telemetry_decimation {
+    };
+    if plan.changes.is_empty() {
         tracing::info!("SIGHUP: configuration unchanged");
         return None;
     }
-    tracing::info!(
-        "SIGHUP: applied telemetry.decimation = {}",
-        new.telemetry_decimation
-    );
-    Some(new.telemetry_decimation)
+    // The queue holds a retune per joint: full only while the loop has
+    // not taken the previous reload (it is stalled): refuse this one.
+    if control.retune.capacity() - control.retune.len() < plan.retunes.len() {
+        tracing::warn!("SIGHUP: refused: the loop has not taken the previous reload yet");
+        return None;
+    }
+    for r in &plan.retunes {
+        let _ = control.retune.push(*r);
+    }
+    tracing::info!("SIGHUP: applied {}", plan.changes.join("; "));
+    *live = new;
+    plan.decimation
 }
 
 #[cfg(test)]
@@ -1065,6 +1193,66 @@ mod tests {
                 "; zero torque on the faulted; not stopped: shoulder, wrist (fault_scope = \"joint\"); send SIGUSR1 or a reset frame to reset"
             ),
             "{joint}"
+        );
+    }
+
+    /// config/arm3.toml with each `(from, to)` replaced once.
+    fn arm3_with(edits: &[(&str, &str)]) -> DaemonConfig {
+        let root = Path::new(env!("CARGO_MANIFEST_DIR"));
+        let mut text = std::fs::read_to_string(root.join("config/arm3.toml")).unwrap_or_default();
+        for (from, to) in edits {
+            assert!(text.contains(from), "{from}");
+            text = text.replacen(from, to, 1);
+        }
+        crate::config::RawDaemon::parse(&text)
+            .ok()
+            .and_then(|r| r.validate(root).ok())
+            .unwrap_or_else(|| panic!("arm3.toml with {edits:?}"))
+    }
+
+    #[test]
+    fn a_reload_retunes_gains_and_tightens_limits_only() {
+        let live = arm3_with(&[]);
+        assert_eq!(plan_reload(&live, &live), Ok(ReloadPlan::default()));
+        // The shoulder stiffer, the wrist's hard limit tighter.
+        let new = arm3_with(&[
+            ("kp = 20000.0", "kp = 25000.0"),
+            ("torque_max = 3.5", "torque_max = 3.2"),
+        ]);
+        let plan = plan_reload(&live, &new).unwrap_or_default();
+        assert_eq!(
+            plan.changes,
+            [
+                "joint shoulder: controller kp 20000 → 25000",
+                "joint wrist: safety torque_max 3.5 → 3.2"
+            ]
+        );
+        let joints: Vec<usize> = plan.retunes.iter().map(|r| r.joint).collect();
+        assert_eq!(joints, [0, 2]);
+        assert_eq!(plan.retunes[0].gains, new.joints[0].gains);
+        // Looser limits, other frames, another period: refused, each named.
+        let refused = plan_reload(
+            &live,
+            &arm3_with(&[
+                ("torque_max = 5.5", "torque_max = 6.0"),
+                ("id_offset = 0x200", "id_offset = 0x280"),
+                ("decimation = 10", "decimation = 5"),
+            ]),
+        );
+        assert_eq!(
+            refused,
+            Err(vec![
+                "joint elbow: safety.torque_max looser than running (limits are only tightened live)".to_owned(),
+                "joint wrist: [frames], [plant] or [drive]".to_owned(),
+            ])
+        );
+        let refused = plan_reload(&live, &arm3_with(&[("priority = 80", "priority = 70")]));
+        assert_eq!(refused, Err(vec!["[realtime]".to_owned()]));
+        // The decimation alone.
+        let plan = plan_reload(&live, &arm3_with(&[("decimation = 10", "decimation = 5")]));
+        assert_eq!(
+            plan.map(|p| (p.decimation, p.changes)),
+            Ok((Some(5), vec!["telemetry.decimation 10 → 5".to_owned()]))
         );
     }
 }
