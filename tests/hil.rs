@@ -771,7 +771,8 @@ fn a_fault_stays_latched_through_sigkill_and_restart_until_a_healthy_reset() {
     // The joint at rest; the force sensor saturated from 1 s to 20 s of
     // the simulator's (real) time (a slow VM takes seconds to restart a
     // daemon, and the test's own reading of the bus may lag by seconds);
-    // a hand on the sensor from 21 s.
+    // a hand on the sensor from 24 s (a CI run whose VM lagged by more
+    // than a second asked for the reset with the hand on already, at 21 s).
     let dir = tempfile::tempdir().unwrap();
     let d = dir.path();
     let cfg_path = config(d, Variant::CPABC, "frame", WIDE);
@@ -780,9 +781,9 @@ fn a_fault_stays_latched_through_sigkill_and_restart_until_a_healthy_reset() {
     let scen = d.join("scenario.toml");
     std::fs::write(
         &scen,
-        "duration_s = 23.0\n[plant]\ninertia = 3.2\ndamping = 2.0\n\
+        "duration_s = 26.0\n[plant]\ninertia = 3.2\ndamping = 2.0\n\
          [[sensor_fault]]\nkind = \"saturate\"\nstart_s = 1.0\nend_s = 20.0\nvalue = 30.0\n\
-         [[sensor_force]]\nstart_s = 21.0\nend_s = 23.0\nvalue = 1.0\nrise_s = 0.2\n",
+         [[sensor_force]]\nstart_s = 24.0\nend_s = 26.0\nvalue = 1.0\nrise_s = 0.2\n",
     )
     .unwrap();
     let over = AtomicBool::new(false);
