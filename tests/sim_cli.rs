@@ -109,8 +109,13 @@ fn compare_prints_a_row_per_variant_including_the_o_members() {
     ]);
     assert!(out.status.success(), "{}", stderr(&out));
     let table = String::from_utf8(out.stdout).unwrap();
-    let rows: Vec<&str> = table.lines().skip(2).collect();
+    let rows: Vec<&str> = table
+        .lines()
+        .skip(2)
+        .take_while(|l| !l.is_empty())
+        .collect();
     assert_eq!(rows.len(), 3, "{table}");
+    assert!(table.contains("\nlosses: times the link left the surface"), "{table}");
     for (row, label) in rows.iter().zip(["cO ", "cP ", "cPABCo "]) {
         assert!(row.starts_with(label), "{table}");
     }
@@ -118,6 +123,39 @@ fn compare_prints_a_row_per_variant_including_the_o_members() {
         table.lines().next().unwrap().contains("snap link_force[0]"),
         "{table}"
     );
+}
+
+/// The settle column of `variants` on `scenario`, in order.
+fn settles(scenario: &str, variants: &str) -> Vec<String> {
+    let out = tbac(&[
+        "compare",
+        "--config",
+        path("config/paper.toml").to_str().unwrap(),
+        "--scenario",
+        path(scenario).to_str().unwrap(),
+        "--variants",
+        variants,
+    ]);
+    assert!(out.status.success(), "{}", stderr(&out));
+    let table = String::from_utf8(out.stdout).unwrap();
+    table
+        .lines()
+        .skip(2)
+        .take_while(|l| !l.is_empty())
+        .map(|l| l.split_whitespace().nth(3).unwrap().to_owned())
+        .collect()
+}
+
+#[test]
+fn a_contact_that_swings_or_bounces_is_not_settled() {
+    // Experiment II: cO swings ±4.5 Nm on the sponge at rest; cPABC rests.
+    let exp2 = settles("config/scenarios/exp2.toml", "cO,cPABC");
+    assert_eq!(exp2[0], "swinging");
+    assert!(exp2[1].parse::<f64>().is_ok(), "{exp2:?}");
+    // Experiment V: cPABC bounces on the board to the end.
+    assert_eq!(settles("config/scenarios/exp5.toml", "cPABC"), ["swinging"]);
+    // Experiment I: cO's proxy still runs away at the end.
+    assert_eq!(settles("config/scenarios/exp1.toml", "cO"), ["moving"]);
 }
 
 #[test]

@@ -8,6 +8,36 @@ use super::{Sample, Scenario};
 pub const SNAP_WINDOW_S: f64 = 2.0;
 /// Position band for "at rest" [rad].
 pub const SETTLE_TOL_RAD: f64 = 1e-3;
+/// The largest RMS of the torque and of the measured force about their
+/// means over the last half second "at rest" may have [Nm]: ten times the
+/// shipped scenarios' sensor noise (σ = 0.01 Nm; the torque that follows
+/// it, under 0.02 Nm), so that noise is rest and a contact that still
+/// bounces or swings is not.
+pub const SETTLE_TOL_NM: f64 = 0.1;
+
+/// Whether and when a run came to rest after its last event.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub enum Settle {
+    /// The position stays in its band from this long after the last
+    /// event on [s], and the torque and force do not swing.
+    At(f64),
+    /// The position still moves at the end of the run.
+    Moving,
+    /// The position rests, but the torque or the force still swings: an
+    /// RMS over [`SETTLE_TOL_NM`] in the last half second (a contact
+    /// bouncing or chattering).
+    Oscillating,
+}
+
+impl std::fmt::Display for Settle {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        match self {
+            Settle::At(s) => write!(f, "{s:.3}"),
+            Settle::Moving => f.write_str("moving"),
+            Settle::Oscillating => f.write_str("swinging"),
+        }
+    }
+}
 /// Length of the tail over which the final force band is taken [s].
 pub const FINAL_WINDOW_S: f64 = 1.0;
 
@@ -34,10 +64,10 @@ pub struct Metrics {
     pub peak_torque_nm: f64,
     /// One entry per link event, in time order.
     pub snap_backs: Vec<SnapBack>,
-    /// Time from the end of the last event until the robot stays within
-    /// [`SETTLE_TOL_RAD`] of its final position [s]; `None` if it is still
-    /// moving at the end of the run.
-    pub settle_s: Option<f64>,
+    /// When the robot came to rest after the last event: within
+    /// [`SETTLE_TOL_RAD`] of its final position, its torque and measured
+    /// force not swinging ([`SETTLE_TOL_NM`]).
+    pub settle: Settle,
     /// (min, max) of the measured force over the last [`FINAL_WINDOW_S`] [Nm].
     pub final_force_nm: (f64, f64),
     /// RMS of the measured force about its mean over the same window [Nm]:
@@ -127,7 +157,7 @@ pub fn metrics(run: &[Sample], scenario: &Scenario) -> Metrics {
         .map(|e| e.end_s)
         .chain(sc.link_hold.iter().map(|h| h.end_s))
         .fold(0.0, f64::max);
-    let settle_s = settle(run, last_event_end);
+    let settle = settle(run, last_event_end);
 
     let t_end = run.last().map_or(0.0, |s| s.t);
     let tail: Vec<f64> = run
@@ -151,29 +181,38 @@ pub fn metrics(run: &[Sample], scenario: &Scenario) -> Metrics {
         peak_separation_rad,
         peak_torque_nm,
         snap_backs,
-        settle_s,
+        settle,
         final_force_nm,
         final_force_rms_nm,
         contact_losses,
     }
 }
 
-/// Time after `from_s` until q_s stays within the band of its final value,
-/// or `None` when the last half second still moves more than the band.
-fn settle(run: &[Sample], from_s: f64) -> Option<f64> {
-    let last = run.last()?;
+/// When, after `from_s`, q_s stays within [`SETTLE_TOL_RAD`] of its final
+/// value (not at rest if the last half second leaves half the band), with
+/// τ and f not swinging over that half second.
+fn settle(run: &[Sample], from_s: f64) -> Settle {
+    let Some(last) = run.last() else {
+        return Settle::Moving;
+    };
+    let tail: Vec<&Sample> = run.iter().filter(|s| s.t >= last.t - 0.5).collect();
+    let rms = |v: &dyn Fn(&Sample) -> f64| {
+        let n = tail.len().max(1) as f64;
+        let mean = tail.iter().map(|s| v(s)).sum::<f64>() / n;
+        (tail.iter().map(|s| (v(s) - mean).powi(2)).sum::<f64>() / n).sqrt()
+    };
     let q_end = last.measured.q_s;
-    let moving = run
-        .iter()
-        .filter(|s| s.t >= last.t - 0.5)
-        .any(|s| (s.measured.q_s - q_end).abs() > SETTLE_TOL_RAD / 2.0);
-    if moving {
-        return None;
+    let off = |s: &Sample, band: f64| (s.measured.q_s - q_end).abs() > band;
+    if tail.iter().any(|s| off(s, SETTLE_TOL_RAD / 2.0)) {
+        return Settle::Moving;
+    }
+    if rms(&|s| s.tau) > SETTLE_TOL_NM || rms(&|s| s.measured.f) > SETTLE_TOL_NM {
+        return Settle::Oscillating;
     }
     let last_out = run
         .iter()
         .rev()
-        .find(|s| (s.measured.q_s - q_end).abs() > SETTLE_TOL_RAD)
+        .find(|s| off(s, SETTLE_TOL_RAD))
         .map_or(0.0, |s| s.t);
-    Some((last_out - from_s).max(0.0))
+    Settle::At((last_out - from_s).max(0.0))
 }

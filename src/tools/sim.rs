@@ -169,9 +169,7 @@ pub fn write_table(
     writeln!(out, "{header}")?;
     writeln!(out, "{units}")?;
     for (label, m) in &all {
-        let settle = m
-            .settle_s
-            .map_or("moving".to_owned(), |s| format!("{s:.3}"));
+        let settle = m.settle.to_string();
         let (lo, hi) = m.final_force_nm;
         let mut line = format!(
             "{:<7} {:>12.5} {:>10.3} {:>8} {:>18} {:>8.4} {:>7}",
@@ -188,8 +186,21 @@ pub fn write_table(
         }
         writeln!(out, "{line}")?;
     }
+    writeln!(out)?;
+    for legend in LEGEND {
+        writeln!(out, "{legend}")?;
+    }
     Ok(())
 }
+
+/// What the table's columns mean, printed under it.
+const LEGEND: [&str; 5] = [
+    "settle: time after the last event until q_s stays within 1 mrad of where it ends (moving: not by the end;",
+    "        swinging: at rest, but the torque or the force has an RMS over 0.1 Nm in the last 0.5 s)",
+    "final f: the measured force's range over the last 1 s; f rms: its RMS about its mean there (contact oscillation)",
+    "losses: times the link left the surface after touching it (the plant's true contact, not the sensor): bounces",
+    "snap E: how far the joint moved back within 2 s after event E ended (a push: against it; a hold: towards the proxy)",
+];
 
 /// What `tbac sim` and `tbac compare` are asked to run.
 #[derive(Clone, Copy, Debug)]
