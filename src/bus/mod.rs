@@ -13,7 +13,7 @@ mod trace;
 
 pub use faults::{FaultInjector, Faults};
 pub use loopback::{Loopback, loopback};
-pub use socketcan::SocketCan;
+pub use socketcan::{SocketCan, event as socketcan_event};
 pub use trace::Tracer;
 
 use crate::safety::BusFault;

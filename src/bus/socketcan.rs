@@ -185,7 +185,12 @@ fn fault(bits: u32, data: &[u8]) -> BusFault {
     }
 }
 
-fn event(frame: CanAnyFrame, at: Option<std::time::SystemTime>) -> Option<Event> {
+/// A frame as the socketcan crate gives it (from a socket, or from
+/// `socketcan::dump::Reader`, a `candump -l` log) as the loop's [`Event`],
+/// received at `at`: a data frame (classic or FD) as a [`Frame`], an error
+/// frame as its [`BusFault`], a remote frame as nothing (the loop's
+/// filters never pass one).
+pub fn event(frame: CanAnyFrame, at: Option<std::time::SystemTime>) -> Option<Event> {
     let data = |id, payload: &[u8]| Frame::new(frame_id(id), payload).map(|f| Event::Frame(f, at));
     match frame {
         CanAnyFrame::Normal(f) => data(f.id(), f.data()),
