@@ -577,6 +577,109 @@ fn shading_legend<DB: DrawingBackend>(
     Ok(())
 }
 
+/// One line of a [`series`] plot: its legend and its value over a run.
+#[derive(Clone, Debug)]
+pub struct Series {
+    /// The legend, e.g. `recorded`.
+    pub label: String,
+    /// The run; time is each row's `t` [s].
+    pub rows: Vec<Row>,
+    /// What of a row is drawn.
+    pub value: fn(&Row) -> f64,
+}
+
+/// A panel of a [`series`] plot: a title, the y-axis and its lines.
+#[derive(Clone, Debug)]
+pub struct SeriesPanel {
+    /// Over the panel.
+    pub title: String,
+    /// The y-axis' label, with its unit.
+    pub y_label: &'static str,
+    /// The lines: the first drawn wide, the others thin on it, so that
+    /// lines that coincide stay visible.
+    pub lines: Vec<Series>,
+}
+
+/// The colours of a [`series`] panel's lines, in turn.
+const SERIES_COLORS: [RGBColor; 3] = [BLUE, RED, BLACK];
+
+/// Draws `panels` one under the other into `path` (.svg or .png): lines
+/// over time without a scenario, e.g. a recorded and a recomputed torque.
+pub fn series(path: &Path, panels: &[SeriesPanel]) -> Result<(), PlotError> {
+    let format = Format::of(path)?;
+    let n = u32::try_from(panels.len().max(1)).unwrap_or(u32::MAX);
+    let size = (CELL.0 + LEGEND_WIDTH, 300u32.saturating_mul(n));
+    let fail = |message: String| PlotError::Draw {
+        path: path.to_owned(),
+        message,
+    };
+    match format {
+        Format::Svg => draw_series(SVGBackend::new(path, size).into_drawing_area(), panels),
+        Format::Png => draw_series(BitMapBackend::new(path, size).into_drawing_area(), panels),
+    }
+    .map_err(fail)
+}
+
+fn draw_series<DB: DrawingBackend>(
+    root: DrawingArea<DB, Shift>,
+    panels: &[SeriesPanel],
+) -> Result<(), String> {
+    let e = |e: DrawingAreaErrorKind<DB::ErrorType>| e.to_string();
+    root.fill(&WHITE).map_err(e)?;
+    for (area, p) in root
+        .split_evenly((panels.len().max(1), 1))
+        .iter()
+        .zip(panels)
+    {
+        let lines: Vec<(&Series, Vec<(f64, f64)>)> = p
+            .lines
+            .iter()
+            .map(|l| (l, decimate(&l.rows, l.value)))
+            .collect();
+        let t_end = lines
+            .iter()
+            .filter_map(|(_, pts)| pts.last().map(|pt| pt.0))
+            .fold(1e-3, f64::max);
+        let (y0, y1) = pad(span(
+            lines.iter().flat_map(|(_, pts)| pts.iter().map(|pt| pt.1)),
+        ));
+        let mut chart = ChartBuilder::on(area)
+            .caption(&p.title, (FONT, 20))
+            .margin(8)
+            .x_label_area_size(40)
+            .y_label_area_size(58)
+            .build_cartesian_2d(0.0..t_end, y0..y1)
+            .map_err(e)?;
+        chart
+            .configure_mesh()
+            .x_desc("t [s]")
+            .y_desc(p.y_label)
+            .light_line_style(WHITE.mix(0.0))
+            .draw()
+            .map_err(e)?;
+        for (k, ((line, pts), color)) in lines
+            .into_iter()
+            .zip(SERIES_COLORS.iter().cycle())
+            .enumerate()
+        {
+            let style = color.stroke_width(if k == 0 { 3 } else { 1 });
+            chart
+                .draw_series(LineSeries::new(pts, style))
+                .map_err(e)?
+                .label(line.label.clone())
+                .legend(move |(x, y)| PathElement::new([(x, y), (x + 20, y)], style));
+        }
+        chart
+            .configure_series_labels()
+            .background_style(WHITE.mix(0.8))
+            .border_style(BLACK)
+            .label_font((FONT, 15))
+            .draw()
+            .map_err(e)?;
+    }
+    root.present().map_err(e)
+}
+
 /// (t, value) for a line, reduced to the min and max of each bucket when
 /// the run is longer than [`MAX_POINTS`].
 fn decimate(run: &[Row], value: fn(&Row) -> f64) -> Vec<(f64, f64)> {
