@@ -137,6 +137,29 @@ enum Command {
         #[arg(long)]
         own_scales: bool,
     },
+    /// Replay a `candump -l` log of the daemon's run through the daemon's
+    /// own cycle: the recorded torque beside the recomputed one, per cycle
+    /// and joint, and a summary on stderr.
+    Replay {
+        /// The log (`candump -l`, or the daemon's trace).
+        log: PathBuf,
+        /// The daemon's configuration (the recording's, for exact
+        /// agreement).
+        #[arg(long)]
+        config: PathBuf,
+        /// Override every joint's controller variant: an open-loop replay.
+        #[arg(long)]
+        variant: Option<String>,
+        /// Replay only this joint of the configuration.
+        #[arg(long)]
+        joint: Option<String>,
+        /// Write the cycles as CSV.
+        #[arg(long)]
+        csv: Option<PathBuf>,
+        /// Draw the recorded and recomputed torque (.svg or .png).
+        #[arg(long)]
+        plot: Option<PathBuf>,
+    },
 }
 
 fn run(cli: Cli) -> anyhow::Result<()> {
@@ -220,6 +243,24 @@ fn run(cli: Cli) -> anyhow::Result<()> {
                 scales: scales(own_scales),
             };
             sim::compare(&req, &variants, std::io::stdout().lock())?;
+        }
+        Command::Replay {
+            log,
+            config,
+            variant,
+            joint,
+            csv,
+            plot,
+        } => {
+            let report = tools::replay::run(&tools::replay::Request {
+                log: &log,
+                config: &config,
+                variant: variant.as_deref(),
+                joint: joint.as_deref(),
+                csv: csv.as_deref(),
+                plot: plot.as_deref(),
+            })?;
+            eprint!("{report}");
         }
     }
     Ok(())

@@ -5,6 +5,7 @@ pub mod demo;
 pub mod figure;
 pub mod joints;
 pub mod plot;
+pub mod replay;
 pub mod sim;
 pub mod simulator;
 pub mod step;
