@@ -714,3 +714,83 @@ impl fmt::Display for Report {
         Ok(())
     }
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::config::RawDaemon;
+    use crate::wire::{EncoderSample, ForceSample};
+    use std::fmt::Write as _;
+
+    /// A record of `frame` at `t_us` [µs], as the tracer writes it on FD.
+    fn line(log: &mut String, t_us: u64, f: &Frame) {
+        let data: String = f.payload().iter().map(|b| format!("{b:02X}")).collect();
+        let _ = writeln!(
+            log,
+            "({}.{:06}) vcan0 {:03X}##0{data}",
+            t_us / 1_000_000,
+            t_us % 1_000_000,
+            f.id.id
+        );
+    }
+
+    #[test]
+    fn a_status_frame_closes_a_cycle_and_one_without_a_sample_is_a_watchdog_tick() {
+        let root = Path::new(env!("CARGO_MANIFEST_DIR"));
+        let text = std::fs::read_to_string(root.join("config/vcan.toml")).unwrap();
+        let cfg = RawDaemon::parse(&text).unwrap().validate(root).unwrap();
+        // The "daemon": a loop whose frames make the log.
+        let mut daemon = JointLoop::new(&cfg.joints[0], cfg.period_s);
+        let l = *daemon.layouts();
+        let mut log = String::new();
+        let mut t = 1_000_000u64;
+        for k in 1..=3u64 {
+            let (force, _) = l
+                .force
+                .encode(&ForceSample {
+                    force_nm: 0.1,
+                    status: 0,
+                    counter: Some(k),
+                })
+                .unwrap();
+            let enc = l
+                .encoder
+                .encode(&EncoderSample {
+                    position_rad: 1e-4 * k as f64,
+                    velocity_rad_s: Some(0.0),
+                    status: 0,
+                    counter: Some(k),
+                })
+                .unwrap();
+            for f in [force, enc] {
+                let at = SystemTime::UNIX_EPOCH + Duration::from_micros(t);
+                daemon.accept(&f, Some(at)).unwrap();
+                line(&mut log, t, &f);
+                t += 250;
+            }
+            let at = SystemTime::UNIX_EPOCH + Duration::from_micros(t);
+            let out = daemon.cycle(k, Some(at), false, None, true).unwrap();
+            for f in out.torque.iter().chain([&out.status]) {
+                line(&mut log, t, f);
+                t += 250;
+            }
+            // A watchdog tick after each: the status alone.
+            let at = SystemTime::UNIX_EPOCH + Duration::from_micros(t);
+            let tick = daemon.cycle(k, Some(at), false, None, false).unwrap();
+            assert_eq!(tick.torque, None);
+            line(&mut log, t, &tick.status);
+            t += 250;
+        }
+        let r = replay(&cfg, &[], log.as_bytes(), Path::new("mem.log")).unwrap();
+        let j = &r.joints[0];
+        assert_eq!((r.frames, j.cycles, j.ticks), (15, 3, 3), "{r:?}");
+        assert_eq!(
+            (j.first_difference, j.first_status_difference),
+            (None, None)
+        );
+        assert_eq!(
+            r.cycles.iter().filter(|c| c.tau_recorded.is_some()).count(),
+            3
+        );
+    }
+}
