@@ -115,7 +115,10 @@ fn compare_prints_a_row_per_variant_including_the_o_members() {
         .take_while(|l| !l.is_empty())
         .collect();
     assert_eq!(rows.len(), 3, "{table}");
-    assert!(table.contains("\nlosses: times the link left the surface"), "{table}");
+    assert!(
+        table.contains("\nlosses: times the link left the surface"),
+        "{table}"
+    );
     for (row, label) in rows.iter().zip(["cO ", "cP ", "cPABCo "]) {
         assert!(row.starts_with(label), "{table}");
     }
