@@ -245,6 +245,22 @@ fn parse_errors_exit_2_and_name_the_key() {
     assert_eq!((code, err.contains("priority")), (2, true), "{err}");
     let (code, _, err) = check(&example().replacen("[safety]", "[safetyy]", 1), None);
     assert_eq!((code, err.contains("safetyy")), (2, true), "{err}");
+    // A missing table is the file's shape too, whichever it is: named,
+    // with no position pointing at a comment.
+    let without = |table: &str, next: &str| {
+        let text = example();
+        let (a, b) = (text.find(table).unwrap(), text.find(next).unwrap());
+        format!("{}{}", &text[..a], &text[b..])
+    };
+    for (table, next, says) in [
+        ("[bus]", "[realtime]", "no [bus] table: required"),
+        ("[controller]", "[safety]", "no [controller] table: required (one joint needs"),
+        ("[safety]", "[frames]", "no [safety] table: required"),
+    ] {
+        let (code, _, err) = check(&without(table, next), None);
+        assert_eq!((code, err.contains(says)), (2, true), "{table}: {err}");
+        assert!(!err.contains("line 1, column 1"), "{err}");
+    }
     let out = Command::new(env!("CARGO_BIN_EXE_tbacd"))
         .args(["--check-config", "/no/such/file.toml"])
         .output()

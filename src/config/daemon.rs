@@ -779,8 +779,48 @@ const RECEIVE_BUFFER_MAX: u64 = 1 << 30;
 const FD_LENGTHS: [u8; 15] = [0, 1, 2, 3, 4, 5, 6, 7, 8, 12, 16, 20, 24, 32, 48];
 
 impl RawDaemon {
-    /// Parses a configuration document.
+    /// Parses a configuration document. A missing table is a matter of
+    /// the file's shape, as a wrong type or an unknown key is: named, and
+    /// without a position (there is none to point at).
     pub fn parse(text: &str) -> Result<RawDaemon, toml::de::Error> {
+        let doc: toml::Table = toml::from_str(text)?;
+        const KNOWN: [&str; 10] = [
+            "bus",
+            "realtime",
+            "telemetry",
+            "logging",
+            "controller",
+            "safety",
+            "frames",
+            "plant",
+            "drive",
+            "joint",
+        ];
+        if !doc.keys().all(|k| KNOWN.contains(&k.as_str())) {
+            // The parser names the unknown table, with its position.
+            return toml::from_str(text);
+        }
+        let has = |t: &str| doc.contains_key(t);
+        let one_joint = ["controller", "safety"];
+        let mut missing: Vec<&str> = ["bus", "realtime"]
+            .into_iter()
+            .filter(|t| !has(t))
+            .collect();
+        if !has("joint") {
+            missing.extend(one_joint.into_iter().filter(|t| !has(t)));
+        }
+        if !missing.is_empty() {
+            let tables: Vec<String> = missing.iter().map(|t| format!("[{t}]")).collect();
+            return Err(serde::de::Error::custom(format!(
+                "no {} table: required{}",
+                tables.join(" and no "),
+                if missing.iter().any(|t| one_joint.contains(t)) {
+                    " (one joint needs [controller] and [safety]; several, [[joint]] entries)"
+                } else {
+                    ""
+                }
+            )));
+        }
         toml::from_str(text)
     }
 
