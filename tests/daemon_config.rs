@@ -254,7 +254,11 @@ fn parse_errors_exit_2_and_name_the_key() {
     };
     for (table, next, says) in [
         ("[bus]", "[realtime]", "no [bus] table: required"),
-        ("[controller]", "[safety]", "no [controller] table: required (one joint needs"),
+        (
+            "[controller]",
+            "[safety]",
+            "no [controller] table: required (one joint needs",
+        ),
         ("[safety]", "[frames]", "no [safety] table: required"),
     ] {
         let (code, _, err) = check(&without(table, next), None);
@@ -394,6 +398,46 @@ fn reset_frames_are_heard_only_when_asked_for() {
     assert_eq!(code, 1);
     assert!(
         err.contains("frames.reset") && err.contains("realtime.reset_by_frame = true"),
+        "{err}"
+    );
+}
+
+#[test]
+fn a_dbc_needs_a_telemetry_message_only_when_telemetry_goes_on_the_bus() {
+    let without: String = SHIPPED_DBC
+        .lines()
+        .filter(|l| !l.contains(" 336") && !l.contains("336 ") && !l.contains(": 16 TBACD\n"))
+        .filter(|l| {
+            !["ProxyPosition", "TauStar", "Saturated", "TelemetryCrc"]
+                .iter()
+                .any(|s| l.contains(s))
+        })
+        .collect::<Vec<_>>()
+        .join("\n");
+    assert!(!without.contains("Telemetry:"), "{without}");
+    let dbc = |t: &str| t.replacen("id_offset = 0 ", "dbc = \"drive.dbc\"\nid_offset = 0 ", 1);
+    let (code, out, err) = check(&dbc(&example()), Some(&without));
+    assert_eq!(code, 0, "{err}");
+    assert!(!out.contains("frame telemetry"), "{out}");
+    let on = example().replacen("bus = false ", "bus = true ", 1);
+    let (code, _, err) = check(&dbc(&on), Some(&without));
+    assert_eq!(code, 1);
+    assert!(
+        err.contains("frames.dbc") && err.contains("Telemetry"),
+        "{err}"
+    );
+    let (code, out, err) = check(&on, None);
+    assert_eq!(code, 0, "{err}");
+    assert!(out.contains("frame telemetry: id 0x150"), "{out}");
+    let named = example().replacen(
+        "[plant]",
+        "[frames.telemetry]\nmessage = \"Telemetry\"\nq_x = \"ProxyPosition\"\ntau_star = \"TauStar\"\nsaturated = \"Saturated\"\n\n[plant]",
+        1,
+    );
+    let (code, _, err) = check(&named, None);
+    assert_eq!(code, 1);
+    assert!(
+        err.contains("frames.telemetry") && err.contains("telemetry.bus = true"),
         "{err}"
     );
 }

@@ -1031,6 +1031,7 @@ impl RawDaemon {
                 period: r.period_s,
                 trigger,
                 reset_by_frame: r.reset_by_frame,
+                telemetry_bus: self.telemetry.bus,
             };
             if let Some(joint) = joint(&prefix, j, &shared, base, &mut p, &mut warnings) {
                 joints.push(joint);
@@ -1161,6 +1162,8 @@ struct Shared {
     trigger: Option<Trigger>,
     /// `realtime.reset_by_frame`.
     reset_by_frame: bool,
+    /// `telemetry.bus`.
+    telemetry_bus: bool,
 }
 
 fn joint(
@@ -1334,7 +1337,7 @@ fn joint(
         }
     };
 
-    let mut layouts = frames(prefix, &j.frames, shared.reset_by_frame, base, p);
+    let mut layouts = frames(prefix, &j.frames, shared, base, p);
     let drive = drive(
         prefix,
         &j.drive.clone().unwrap_or_default(),
@@ -1738,27 +1741,37 @@ fn status_masks(
 const STATUSWORD_WARNING: u64 = 0x0080;
 
 /// The joint's layouts: from its DBC, or the built-in default; shifted by
-/// `id_offset`. The reset request is looked up only if `reset_by_frame`.
+/// `id_offset`. The reset request is looked up only if
+/// `realtime.reset_by_frame`, the telemetry frame only if `telemetry.bus`.
 fn frames(
     prefix: &str,
     f: &RawFrames,
-    reset_by_frame: bool,
+    shared: &Shared,
     base: &Path,
     p: &mut Problems,
 ) -> Option<Layouts> {
     let sync = f.sync_id.map(FrameId::standard);
     p.check(
-        reset_by_frame || f.reset.is_none(),
+        shared.reset_by_frame || f.reset.is_none(),
         &format!("{prefix}frames.reset"),
         "a table",
         "names the reset request, which is heard only with realtime.reset_by_frame = true",
+    );
+    p.check(
+        shared.telemetry_bus || f.telemetry.is_none(),
+        &format!("{prefix}frames.telemetry"),
+        "a table",
+        "names the telemetry frame, which is sent only with telemetry.bus = true",
     );
     let mut layouts = match &f.dbc {
         None => {
             let mut l = Layouts::default_fd();
             l.sync = sync;
-            if !reset_by_frame {
+            if !shared.reset_by_frame {
                 l.reset = None;
+            }
+            if !shared.telemetry_bus {
+                l.telemetry = None;
             }
             l
         }
@@ -1777,7 +1790,7 @@ fn frames(
                     return None;
                 }
             };
-            match dbc::layouts(&text, &names(f, reset_by_frame), sync) {
+            match dbc::layouts(&text, &names(f, shared), sync) {
                 Ok(l) => l,
                 Err(e) => {
                     p.check(
@@ -1834,10 +1847,14 @@ fn frames(
 }
 
 /// DBC names from the `[frames.*]` tables, the shipped file's elsewhere;
-/// no reset request unless `reset_by_frame`.
-fn names(f: &RawFrames, reset_by_frame: bool) -> Names {
+/// no reset request unless `realtime.reset_by_frame`, no telemetry frame
+/// unless `telemetry.bus`.
+fn names(f: &RawFrames, shared: &Shared) -> Names {
     let mut n = Names::default();
-    if !reset_by_frame {
+    if !shared.telemetry_bus {
+        n.telemetry = None;
+    }
+    if !shared.reset_by_frame {
         n.reset = None;
     } else if let Some(r) = &f.reset {
         n.reset = Some([Some(r.message.clone()), r.counter.clone()]);

@@ -16,7 +16,7 @@ use crate::bus::{Bus, ErrorKind, Event};
 use crate::canopen::SyncProducer;
 use crate::config::daemon::{FaultScope, MAX_JOINTS, TriggerSample};
 use crate::safety::{BusFault, Fault, ResetRefused};
-use crate::wire::DaemonState;
+use crate::wire::{DaemonState, Telemetry};
 use crossbeam::queue::ArrayQueue;
 use hdrhistogram::Histogram;
 use nix::sys::time::TimeSpec;
@@ -317,6 +317,9 @@ pub struct BusLoop<'a, B> {
     pub fault_scope: FaultScope,
     /// The joints whose reset frame came since the last cycle.
     reset_frames: JointMask,
+    /// Every how many cycles a stepping joint sends its telemetry frame
+    /// (`telemetry.bus`, at `telemetry.decimation`); none if `None`.
+    pub telemetry_every: Option<u64>,
 }
 
 impl<'a, B: Bus> BusLoop<'a, B> {
@@ -347,6 +350,7 @@ impl<'a, B: Bus> BusLoop<'a, B> {
             sync: None,
             fault_scope: FaultScope::Arm,
             reset_frames: 0,
+            telemetry_every: None,
         }
     }
 
@@ -770,7 +774,20 @@ impl<'a, B: Bus> BusLoop<'a, B> {
                 (DaemonState::Starting, _) | (_, DaemonState::Starting) => DaemonState::Starting,
                 _ => DaemonState::Running,
             };
-            for frame in out.torque.iter().chain([&out.status]) {
+            // Telemetry on the bus, decimated, from the cycles that step.
+            let telemetry = self
+                .telemetry_every
+                .filter(|&every| step && n % every.max(1) == 0)
+                .and(j.layouts().telemetry)
+                .and_then(|t| {
+                    t.encode(&Telemetry {
+                        q_x: out.record.q_x,
+                        tau_star: out.record.tau_star,
+                        saturated: out.record.saturated,
+                    })
+                    .ok()
+                });
+            for frame in out.torque.iter().chain([&out.status]).chain(&telemetry) {
                 match self.bus.send(frame) {
                     Ok(()) => {}
                     Err(e) if e.kind() == ErrorKind::Retry => {
@@ -1225,5 +1242,47 @@ mod tests {
                 );
             }
         }
+    }
+
+    #[test]
+    fn telemetry_frames_go_out_decimated_from_the_cycles_that_step() {
+        let root = Path::new(env!("CARGO_MANIFEST_DIR"));
+        let text = std::fs::read_to_string(root.join("config/vcan.toml"))
+            .unwrap()
+            .replacen("bus = false ", "bus = true ", 1);
+        let cfg = RawDaemon::parse(&text).unwrap().validate(root).unwrap();
+        let joint = &cfg.joints[0];
+        let l = joint.layouts;
+        let telemetry = l.telemetry.unwrap();
+        let (daemon, mut drive) = crate::bus::loopback();
+        let records = ArrayQueue::new(64);
+        let mut bl = BusLoop::new(daemon, vec![JointLoop::new(joint, cfg.period_s)], &records);
+        bl.telemetry_every = Some(2);
+        let control = Control::default();
+        let mut sent = Vec::new();
+        for k in 0..6u64 {
+            for f in [force(&l, k, 0.5), encoder(&l, k, 1e-3 * k as f64)] {
+                bl.joints[0].accept(&f.unwrap(), None).unwrap();
+            }
+            // The fifth is a watchdog tick (cycle 4 not run): no step, no
+            // telemetry; the next, cycle 4, sends it.
+            let steps = if k == 4 { 0 } else { u64::MAX };
+            bl.cycle_from(None, false, steps, false, &control, None)
+                .unwrap();
+            while let Ok(Some(Event::Frame(f, _))) = drive.recv(Duration::ZERO) {
+                if f.id == telemetry.msg.id {
+                    sent.push((k, telemetry.decode(&f).unwrap()));
+                }
+            }
+        }
+        let cycles: Vec<u64> = sent.iter().map(|(k, _)| *k).collect();
+        assert_eq!(cycles, [0, 2, 5]);
+        // Each carries its cycle's q_x: the records of cycles 0, 2 and 4.
+        let want: Vec<f64> = std::iter::from_fn(|| records.pop())
+            .filter(|r| r.cycle % 2 == 0)
+            .map(|r| r.q_x)
+            .collect();
+        let got: Vec<f64> = sent.iter().map(|(_, t)| t.q_x).collect();
+        assert_eq!(got, want);
     }
 }
