@@ -183,6 +183,35 @@ impl Fault {
             Fault::Arm(_) => 20,
         }
     }
+
+    /// What a status frame's fault code means, as docs/safety.md lists
+    /// them, for a reader of the bus that has the code and not the fault
+    /// (`tbac monitor`); `None` for 0 (no fault) and codes not in use.
+    pub fn meaning(code: u8) -> Option<&'static str> {
+        Some(match code {
+            1 => "commanded torque not finite",
+            2 => "commanded torque outside the hard limits",
+            3 => "commanded torque changing faster than torque_rate_max",
+            4 => "no fresh encoder sample",
+            5 => "no fresh force sample",
+            6 => "the joint outside its limits",
+            7 => "a speed over velocity_max",
+            8 => "the force outside the sensor's range",
+            9 => "the force sensor saturated",
+            10 => "drive status bits that drive.status_fault calls faults",
+            11 => "deadline_misses_max deadlines missed in a row",
+            12 => "the bus: error frame, error-passive, bus-off, no buffers, down or gone",
+            13 => "the controller refused a step",
+            14 => "latched at start by the start policy",
+            15 => "input invalid: its frames keep being refused",
+            16 => "an acceleration over acceleration_max",
+            17 => "the drive's velocity disagrees with its positions",
+            18 => "the CiA 402 drive: its fault, an EMCY, its state or its heartbeat",
+            19 => "the drive's status lacks a bit of drive.status_required",
+            20 => "another joint of the arm faulted",
+            _ => return None,
+        })
+    }
 }
 
 impl fmt::Display for Fault {
@@ -709,6 +738,49 @@ mod tests {
     use proptest::prelude::*;
 
     const T: f64 = 0.001;
+
+    #[test]
+    fn every_code_a_fault_sends_has_a_meaning() {
+        use crate::canopen::drive::DriveError;
+        let id = crate::wire::FrameId::standard(0x110);
+        let faults = [
+            Fault::TorqueNotFinite,
+            Fault::TorqueLimit(9.0),
+            Fault::TorqueRate(1e5),
+            Fault::EncoderStale(3),
+            Fault::ForceStale(3),
+            Fault::StaleFor {
+                input: InputKind::Force,
+                age_s: 0.1,
+            },
+            Fault::PositionLimit(3.0),
+            Fault::VelocityLimit(9.0),
+            Fault::AccelerationLimit(1e4),
+            Fault::VelocityMismatch(1.0, 2.0),
+            Fault::ForceRange(50.0),
+            Fault::ForceSaturated,
+            Fault::DriveStatus(1),
+            Fault::DriveStatusMissing(2),
+            Fault::DeadlineMisses(3),
+            Fault::Bus(BusFault::BusOff),
+            Fault::Controller,
+            Fault::Start(StartLatch::Policy),
+            Fault::InputInvalid {
+                id,
+                input: InputKind::Encoder,
+                reason: Refusal::Crc,
+            },
+            Fault::Drive(DriveError::HeartbeatLost(3)),
+            Fault::Arm(1),
+        ];
+        let mut codes: Vec<u8> = faults.iter().map(Fault::code).collect();
+        codes.sort_unstable();
+        codes.dedup();
+        assert_eq!(codes, (1..=20).collect::<Vec<u8>>());
+        assert!(codes.iter().all(|&c| Fault::meaning(c).is_some()));
+        assert_eq!(Fault::meaning(0), None);
+        assert_eq!(Fault::meaning(21), None);
+    }
 
     fn limits(reaction: FaultReaction) -> Safety {
         Safety {
