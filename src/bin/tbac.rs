@@ -113,6 +113,22 @@ enum Command {
         #[arg(long)]
         own_scales: bool,
     },
+    /// Watch a running daemon from the bus alone (receive only): each
+    /// joint's state and fault, τ against F, q_s, q_x - q_s, f, the
+    /// saturation share, the cycle rate, frames lost and refused. q, Esc or
+    /// Ctrl-C quits.
+    Monitor {
+        /// The SocketCAN interface, e.g. vcan0.
+        #[arg(long)]
+        iface: String,
+        /// The daemon's configuration (its joints and frame layouts).
+        #[arg(long)]
+        config: PathBuf,
+        /// Listen for a second, print one snapshot as plain text and exit
+        /// (no terminal needed; non-zero if no frame came).
+        #[arg(long)]
+        once: bool,
+    },
     /// Run several variants on one scenario: a metrics table on stdout and,
     /// optionally, the runs side by side.
     Compare {
@@ -204,6 +220,21 @@ fn run(cli: Cli) -> anyhow::Result<()> {
             out: &out,
             scales: scales(own_scales),
         })?,
+        Command::Monitor {
+            iface,
+            config,
+            once,
+        } => {
+            let req = tools::monitor::Request {
+                iface: &iface,
+                config: &config,
+            };
+            if once {
+                tools::monitor::once(&req, std::io::stdout().lock())?;
+            } else {
+                tools::monitor::live(&req)?;
+            }
+        }
         Command::Compare {
             config,
             scenario,
