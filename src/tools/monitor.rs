@@ -656,6 +656,10 @@ impl Monitor {
 /// Rows a joint takes in the live view: its border and [`JointView::lines`].
 const JOINT_ROWS: u16 = 7;
 
+/// Columns of a joint's lines in the live view, the chart beside them
+/// (a longer line, a fault's meaning, is cut; the snapshot has it whole).
+const TEXT_COLUMNS: u16 = 62;
+
 /// Draws `monitor` into `frame`: the header, then each joint that fits,
 /// its lines beside a chart of τ and f over the last [`HISTORY`].
 pub fn render(monitor: &Monitor, frame: &mut ratatui::Frame<'_>) {
@@ -690,7 +694,7 @@ fn render_joint(now: Duration, j: &JointView, frame: &mut ratatui::Frame<'_>, ar
     let inner = block.inner(area);
     frame.render_widget(block, area);
     let [text, chart] =
-        Layout::horizontal([Constraint::Min(64), Constraint::Percentage(40)]).areas(inner);
+        Layout::horizontal([Constraint::Length(TEXT_COLUMNS), Constraint::Fill(1)]).areas(inner);
     let state = match j.status.map(|(s, _)| s.state) {
         Some(DaemonState::Running) => Color::Green,
         Some(DaemonState::Fault) => Color::Red,
@@ -739,6 +743,12 @@ fn render_joint(now: Duration, j: &JointView, frame: &mut ratatui::Frame<'_>, ar
     let chart_widget = Chart::new(datasets)
         .x_axis(
             Axis::default()
+                // The legend, where ratatui's own box would hide the lines.
+                .title(Line::from(vec![
+                    Span::styled("τ", Style::new().fg(Color::Yellow)),
+                    Span::raw(" "),
+                    Span::styled("f", Style::new().fg(Color::Cyan)),
+                ]))
                 .bounds([-HISTORY.as_secs_f64(), 0.0])
                 .labels([format!("-{} s", HISTORY.as_secs()), "0".to_owned()]),
         )
