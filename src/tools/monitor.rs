@@ -908,6 +908,17 @@ pub fn live(req: &Request<'_>) -> Result<(), MonitorError> {
         return Err(MonitorError::NotATerminal);
     }
     let (mut monitor, mut listener) = req.open()?;
+    let t0 = Instant::now();
+    watch(&mut listener, &mut monitor, || t0.elapsed())
+}
+
+/// The live view of `monitor` fed from `source` on this terminal, by
+/// `clock` (the time since the monitor started), until a quit.
+pub fn watch(
+    source: &mut impl Receive,
+    monitor: &mut Monitor,
+    mut clock: impl FnMut() -> Duration,
+) -> Result<(), MonitorError> {
     let stop = Arc::new(AtomicBool::new(false));
     for sig in [
         signal_hook::consts::SIGINT,
@@ -917,8 +928,6 @@ pub fn live(req: &Request<'_>) -> Result<(), MonitorError> {
         signal_hook::flag::register(sig, Arc::clone(&stop)).map_err(MonitorError::Terminal)?;
     }
     let mut screen = Screen::new().map_err(MonitorError::Terminal)?;
-    let t0 = Instant::now();
-    let mut clock = || t0.elapsed();
     while !stop.load(Ordering::Relaxed) {
         while crossterm::event::poll(Duration::ZERO).map_err(MonitorError::Terminal)? {
             if quits(&crossterm::event::read().map_err(MonitorError::Terminal)?) {
@@ -927,17 +936,17 @@ pub fn live(req: &Request<'_>) -> Result<(), MonitorError> {
         }
         screen
             .terminal
-            .draw(|f| render(&monitor, f))
+            .draw(|f| render(monitor, f))
             .map_err(MonitorError::Terminal)?;
         // The next redraw a period after this one, however long it took.
         let next = clock() + REDRAW;
-        if let Err(error) = listen(&mut listener, &mut monitor, &mut clock, next) {
+        if let Err(error) = listen(source, monitor, &mut clock, next) {
             monitor.bus_failed(error);
             // Not a spin: the rest of the period is slept out first.
             std::thread::sleep(next.saturating_sub(clock()));
             if error.kind() == ErrorKind::Fatal {
                 // Shown as reopening until the next frame comes.
-                let _ = listener.reopen();
+                let _ = source.reopen();
             }
         }
     }
