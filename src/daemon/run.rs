@@ -777,7 +777,7 @@ impl<'a, B: Bus> BusLoop<'a, B> {
             // Telemetry on the bus, decimated, from the cycles that step.
             let telemetry = self
                 .telemetry_every
-                .filter(|&every| step && n % every.max(1) == 0)
+                .filter(|&every| step && n.is_multiple_of(every))
                 .and(j.layouts().telemetry)
                 .and_then(|t| {
                     t.encode(&Telemetry {
