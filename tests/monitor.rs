@@ -153,7 +153,8 @@ fn the_screen_shows_every_joint_of_a_real_run_its_state_torque_and_bar() {
         assert!(text.contains(&shown), "{}: {shown} in\n{text}", joint.name);
         let (share, source) = v.saturation().unwrap();
         assert!(share > 0.5, "{}: {share}", joint.name);
-        assert_eq!(source, SaturationSource::Torque);
+        // config/arm3.toml sends telemetry frames: their flag says.
+        assert_eq!(source, SaturationSource::Telemetry);
         // Every frame of the run seen once, in order, a cycle a period.
         assert_eq!((v.lost_total(), v.refused), (0, 0), "{}", joint.name);
         assert!((v.rate_hz().unwrap() - 1000.0).abs() < 1e-6);

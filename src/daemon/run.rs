@@ -354,6 +354,16 @@ impl<'a, B: Bus> BusLoop<'a, B> {
         }
     }
 
+    /// The loop as `config` says beyond its joints: the fault scope and
+    /// the telemetry frames.
+    pub fn configured(mut self, config: &crate::config::DaemonConfig) -> Self {
+        self.fault_scope = config.fault_scope;
+        self.telemetry_every = config
+            .telemetry_bus
+            .then_some(u64::from(config.telemetry_decimation));
+        self
+    }
+
     /// `frame` mode: a cycle runs when every joint's `trigger` sample has
     /// arrived. Before it runs, the frames already queued are read too
     /// (at most [`DRAIN_MAX`]), so a loop held up by its machine acts on

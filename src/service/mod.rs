@@ -789,9 +789,7 @@ fn run_loop<B: Bus>(
     } else {
         Box::new(bus)
     };
-    let mut l = BusLoop::new(bus, joints, records);
-    l.fault_scope = c.fault_scope;
-    l.telemetry_every = c.telemetry_bus.then_some(u64::from(c.telemetry_decimation));
+    let mut l = BusLoop::new(bus, joints, records).configured(c);
     let period = Duration::from_secs_f64(c.period_s);
     // A panic in the loop (a bug) is caught here, and zero torque goes out
     // on the loop's own bus with its counters going on, before the error

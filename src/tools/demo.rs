@@ -156,8 +156,7 @@ pub fn demo(
             .iter()
             .map(|j| JointLoop::new(j, period))
             .collect();
-        let mut l = BusLoop::new(daemon_bus, loops, &queue);
-        l.fault_scope = config.fault_scope;
+        let mut l = BusLoop::new(daemon_bus, loops, &queue).configured(config);
         // The servos send each period's force sample, then the encoder's:
         // the encoder's completes a joint's period.
         let run = l.run(&control, PATIENCE, TriggerSample::Encoder, Some(steps));

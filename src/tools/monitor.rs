@@ -961,9 +961,12 @@ mod tests {
 
     const MS: Duration = Duration::from_millis(1);
 
+    /// config/vcan.toml with its telemetry frames on the bus.
     fn config() -> DaemonConfig {
         let root = Path::new(env!("CARGO_MANIFEST_DIR"));
-        let text = std::fs::read_to_string(root.join("config/vcan.toml")).unwrap();
+        let text = std::fs::read_to_string(root.join("config/vcan.toml"))
+            .unwrap()
+            .replacen("bus = false ", "bus = true ", 1);
         RawDaemon::parse(&text).unwrap().validate(root).unwrap()
     }
 
