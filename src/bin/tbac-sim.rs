@@ -2,21 +2,25 @@
 //! SocketCAN interface, for hardware-in-the-loop tests of `tbacd`; the
 //! process itself is [`tbac::tools::simulator`].
 
-use clap::Parser;
+use clap::{CommandFactory, Parser};
 use std::path::PathBuf;
 use std::process::ExitCode;
 use tbac::tools::simulator::{self, Mode, Options, Profile};
 
 #[derive(Parser)]
-#[command(version, about = "Simulated servo and force sensor on SocketCAN")]
+#[command(
+    name = "tbac-sim",
+    version,
+    about = "Simulated servo and force sensor on SocketCAN"
+)]
 struct Cli {
     /// The daemon's configuration (frame layout, period).
-    #[arg(long)]
-    config: PathBuf,
+    #[arg(long, required_unless_present = "manual")]
+    config: Option<PathBuf>,
     /// The scenario to simulate (plant, drive, sensor faults): one for
     /// every joint, or NAME=FILE once per joint of a configuration with
     /// several.
-    #[arg(long, required = true)]
+    #[arg(long, required_unless_present = "manual")]
     scenario: Vec<String>,
     /// The interface.
     #[arg(long, default_value = "vcan0")]
@@ -36,12 +40,27 @@ struct Cli {
     /// drive: without any frame) [s].
     #[arg(long, default_value_t = 5.0)]
     timeout_s: f64,
+    /// Write the man page and the bash, zsh and fish completions into DIR.
+    #[arg(long, value_name = "DIR", hide = true, exclusive = true)]
+    manual: Option<PathBuf>,
 }
 
 fn main() -> ExitCode {
     let cli = Cli::parse();
+    if let Some(dir) = cli.manual {
+        return match tbac::tools::manual::write_all(Cli::command(), "1", &dir) {
+            Ok(_) => ExitCode::SUCCESS,
+            Err(e) => {
+                eprintln!("tbac-sim: {e}");
+                ExitCode::FAILURE
+            }
+        };
+    }
+    let Some(config) = cli.config else {
+        return ExitCode::from(2);
+    };
     let options = Options {
-        config: cli.config,
+        config,
         scenarios: cli.scenario,
         iface: cli.iface,
         mode: cli.mode,

@@ -137,6 +137,14 @@ enum Command {
         #[arg(long)]
         own_scales: bool,
     },
+    /// Write the man pages and the bash, zsh and fish completions into a
+    /// directory.
+    #[command(hide = true)]
+    Manual {
+        /// The directory (created if missing).
+        #[arg(long)]
+        out: PathBuf,
+    },
 }
 
 fn run(cli: Cli) -> anyhow::Result<()> {
@@ -220,6 +228,9 @@ fn run(cli: Cli) -> anyhow::Result<()> {
                 scales: scales(own_scales),
             };
             sim::compare(&req, &variants, std::io::stdout().lock())?;
+        }
+        Command::Manual { out } => {
+            tools::manual::write_all(<Cli as clap::CommandFactory>::command(), "1", &out)?;
         }
     }
     Ok(())

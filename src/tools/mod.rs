@@ -4,6 +4,7 @@
 pub mod demo;
 pub mod figure;
 pub mod joints;
+pub mod manual;
 pub mod plot;
 pub mod sim;
 pub mod simulator;
