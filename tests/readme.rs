@@ -9,6 +9,8 @@
 //! scenario file (probed through their serde structs, which refuse
 //! unknown keys by name).
 
+#![allow(clippy::unwrap_used, clippy::panic)]
+
 use std::collections::{BTreeMap, BTreeSet};
 use std::path::{Path, PathBuf};
 use std::process::Command;
