@@ -176,6 +176,14 @@ enum Command {
         #[arg(long)]
         plot: Option<PathBuf>,
     },
+    /// Write the man pages and the bash, zsh and fish completions into a
+    /// directory.
+    #[command(hide = true)]
+    Manual {
+        /// The directory (created if missing).
+        #[arg(long)]
+        out: PathBuf,
+    },
 }
 
 fn run(cli: Cli) -> anyhow::Result<()> {
@@ -292,6 +300,9 @@ fn run(cli: Cli) -> anyhow::Result<()> {
                 plot: plot.as_deref(),
             })?;
             eprint!("{report}");
+        }
+        Command::Manual { out } => {
+            tools::manual::write_all(<Cli as clap::CommandFactory>::command(), "1", &out)?;
         }
     }
     Ok(())
