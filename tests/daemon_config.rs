@@ -366,7 +366,7 @@ fn reset_frames_are_heard_only_when_asked_for() {
     let (code, out, err) = check(&on, None);
     assert_eq!(code, 0, "{err}");
     assert!(
-        out.contains("frame reset: id 0x160 8 bytes [counter 0|8, crc 48|16]"),
+        out.contains("frame reset: id 0x160 8 bytes [counter 0|8@1+ (1,0), crc 48|16@1+ (1,0)]"),
         "{out}"
     );
     assert!(
@@ -499,10 +499,13 @@ fn counters_and_crcs_are_checked() {
     let crc8 = SHIPPED_DBC.replace(" SG_ EncoderCrc : 112|16@1+", " SG_ EncoderCrc : 112|8@1+");
     let (code, out, err) = check(&text, Some(&crc8));
     assert_eq!(code, 0, "{err}");
-    assert!(out.contains("crc 112|8], CRC-8 SAE J1850"), "{out}");
+    assert!(
+        out.contains("crc 112|8@1+ (1,0)], CRC-8 SAE J1850"),
+        "{out}"
+    );
     let h2f = text.replacen("# crc8 = \"sae_j1850\"", "crc8 = \"h2f\"", 1);
     let (_, out, _) = check(&h2f, Some(&crc8));
-    assert!(out.contains("crc 112|8], CRC-8H2F"), "{out}");
+    assert!(out.contains("crc 112|8@1+ (1,0)], CRC-8H2F"), "{out}");
     // A CRC that is not a byte-aligned little-endian field is refused.
     let odd = SHIPPED_DBC.replace(" SG_ EncoderCrc : 112|16@1+", " SG_ EncoderCrc : 113|15@1+");
     let (code, _, err) = check(&text, Some(&odd));
@@ -816,7 +819,7 @@ fn the_bus_load_is_the_worst_case_and_a_full_bus_is_refused() {
     assert_eq!(code, 1);
     assert!(
         err.contains("bus.load_max_percent = 80: one cycle's frames take 119 % of the 0.001 s period")
-            && err.contains("the longest: joint joint: status 270.0 µs, joint joint: TPDO (state) 270.0 µs, joint joint: RPDO 190.0 µs"),
+            && err.contains("the longest: joint: status 270.0 µs, joint: TPDO (state) 270.0 µs, joint: RPDO 190.0 µs"),
         "{err}"
     );
     // The limit is the user's: 65 % is too much under 60.

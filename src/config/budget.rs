@@ -121,6 +121,7 @@ pub fn load(config: &DaemonConfig) -> Option<Load> {
     }
     let decimation = f64::from(config.telemetry_decimation.max(1));
     for j in &config.joints {
+        let joint = config.joint_label(j);
         for (name, msg, _) in j.messages() {
             let per_cycle = match name {
                 "telemetry" if !config.telemetry_bus => continue,
@@ -129,34 +130,26 @@ pub fn load(config: &DaemonConfig) -> Option<Load> {
                 "telemetry" => 1.0 / decimation,
                 _ => 1.0,
             };
-            add(format!("joint {}: {name}", j.name), &msg, per_cycle);
+            add(format!("{joint}: {name}"), &msg, per_cycle);
         }
         if let Some(d) = &j.drive {
             let every = 1.0 / f64::from(d.setup.transmission);
             let pdo = |id, len| Message { id, len, e2e: None };
             let [state, velocity, beat, _] = d.receives();
             add(
-                format!("joint {}: RPDO", j.name),
+                format!("{joint}: RPDO"),
                 &pdo(d.setup.node.rpdo(d.setup.rpdo), 4),
                 1.0,
             );
+            add(format!("{joint}: TPDO (state)"), &pdo(state, 8), every);
             add(
-                format!("joint {}: TPDO (state)", j.name),
-                &pdo(state, 8),
-                every,
-            );
-            add(
-                format!("joint {}: TPDO (velocity)", j.name),
+                format!("{joint}: TPDO (velocity)"),
                 &pdo(velocity, 4),
                 every,
             );
             if d.setup.heartbeat_ms > 0 {
                 let per_cycle = config.period_s * 1000.0 / f64::from(d.setup.heartbeat_ms);
-                add(
-                    format!("joint {}: heartbeat", j.name),
-                    &pdo(beat, 1),
-                    per_cycle,
-                );
+                add(format!("{joint}: heartbeat"), &pdo(beat, 1), per_cycle);
             }
         }
     }

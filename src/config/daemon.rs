@@ -584,6 +584,18 @@ pub struct Safety {
     pub drive_status: StatusMasks,
 }
 
+impl DaemonConfig {
+    /// How printed output names joint `j`: `joint NAME`, or just `joint`
+    /// for the one joint of the top-level form.
+    pub fn joint_label(&self, j: &Joint) -> String {
+        if self.joints.len() == 1 && j.name == "joint" {
+            "joint".to_owned()
+        } else {
+            format!("joint {}", j.name)
+        }
+    }
+}
+
 impl Safety {
     /// The keys in which `new` is not at least as strict as these limits:
     /// a wider range, a larger maximum, a later staleness fault, fewer
@@ -2121,7 +2133,7 @@ impl fmt::Display for DaemonConfig {
         }
         for j in &self.joints {
             let s = &j.safety;
-            writeln!(f, "joint {}:", j.name)?;
+            writeln!(f, "{}:", self.joint_label(j))?;
             writeln!(f, "  controller: {}", j.gains)?;
             writeln!(
                 f,
@@ -2136,7 +2148,7 @@ impl fmt::Display for DaemonConfig {
             )?;
             writeln!(
                 f,
-                "  staleness: encoder {} cycles{}, force {} cycles{}; deadline misses {}; on fault {:?}, zero torque sent {} cycles",
+                "  staleness: encoder {} cycles{}, force {} cycles{}; deadline misses {}; on fault {}, zero torque sent {} cycles",
                 s.encoder_stale_cycles,
                 s.encoder_stale_s
                     .map_or(String::new(), |t| format!(" or {t} s")),
@@ -2144,7 +2156,10 @@ impl fmt::Display for DaemonConfig {
                 s.force_stale_s
                     .map_or(String::new(), |t| format!(" or {t} s")),
                 s.deadline_misses_max,
-                s.fault_reaction,
+                match s.fault_reaction {
+                    FaultReaction::Zero => "\"zero\"".to_owned(),
+                    FaultReaction::Ramp(t) => format!("\"ramp\" over {t} s"),
+                },
                 s.zero_repeat_cycles
             )?;
             writeln!(
@@ -2173,10 +2188,7 @@ impl fmt::Display for DaemonConfig {
                 }
             )?;
             for (name, msg, signals) in j.messages() {
-                let sigs: Vec<String> = signals
-                    .iter()
-                    .map(|(n, s)| format!("{n} {}|{}", s.start_bit, s.length))
-                    .collect();
+                let sigs: Vec<String> = signals.iter().map(|(n, s)| format!("{n} {s}")).collect();
                 let e2e = msg.e2e.map_or(String::new(), |e| {
                     format!(
                         ", {} over payload and id",

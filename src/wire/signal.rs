@@ -301,6 +301,29 @@ impl Signal {
     }
 }
 
+/// DBC's notation: `start|length@order sign (scale,offset)`, the sign
+/// `+` or `-` for integers and `f32` or `f64` for IEEE floats, e.g.
+/// `64|32@1 f32 (1,0)` or `0|16@0- (0.001,0)`.
+impl std::fmt::Display for Signal {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        let order = match self.order {
+            ByteOrder::Intel => 1,
+            ByteOrder::Motorola => 0,
+        };
+        let kind = match self.kind {
+            Kind::Unsigned => "+",
+            Kind::Signed => "-",
+            Kind::Float32 => " f32",
+            Kind::Float64 => " f64",
+        };
+        write!(
+            f,
+            "{}|{}@{order}{kind} ({},{})",
+            self.start_bit, self.length, self.scale, self.offset
+        )
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
