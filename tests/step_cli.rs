@@ -102,9 +102,15 @@ fn unknown_variant_lists_the_valid_ones() {
     let out = tbac_step(PAPER, Some("cPX"), "qs,f,fd\n0,0,0\n");
     assert!(!out.status.success());
     let err = String::from_utf8(out.stderr).unwrap();
-    assert!(err.contains("controller.variant = \"cPX\""), "{err}");
+    // The flag is to blame, not the file.
+    assert!(err.contains("--variant: unknown controller variant \"cPX\""), "{err}");
     assert!(err.contains("cO, cP, cPA, cPB, cPBC, cPABC"), "{err}");
     assert!(out.stdout.is_empty());
+    // The paper's "o" names are taken, as `tbac sim` takes them: M = 0.
+    let (csv, _) = trace();
+    let cpo = tbac_step(PAPER, Some("cPo"), &csv);
+    assert!(cpo.status.success());
+    assert_ne!(cpo.stdout, tbac_step(PAPER, Some("cP"), &csv).stdout);
 }
 
 #[test]

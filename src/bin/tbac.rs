@@ -3,7 +3,6 @@
 use clap::{Parser, Subcommand};
 use std::path::PathBuf;
 use std::process::ExitCode;
-use tbac::config::load_controller;
 use tbac::tools::{self, plot::Scales, sim};
 
 #[derive(Parser)]
@@ -24,7 +23,8 @@ enum Command {
         /// A TOML file with a [controller] table.
         #[arg(long)]
         config: PathBuf,
-        /// Override controller.variant (cO, cP, cPA, cPB, cPBC, cPABC).
+        /// Override controller.variant (cO, cP, cPA, cPB, cPBC, cPABC); a
+        /// trailing "o" (cPo) also sets inertia_ff = 0, as for sim.
         #[arg(long)]
         variant: Option<String>,
         /// On a file with several [[joint]] entries, the joint's name.
@@ -194,7 +194,7 @@ fn run(cli: Cli) -> anyhow::Result<()> {
             variant,
             joint,
         } => {
-            let gains = load_controller(&config, variant.as_deref(), joint.as_deref())?;
+            let gains = sim::gains(&config, variant.as_deref(), joint.as_deref())?;
             tools::step::run(&gains, std::io::stdin().lock(), std::io::stdout().lock())?;
         }
         Command::Sim {

@@ -34,9 +34,14 @@ pub enum SimToolError {
     /// is invalid.
     #[error(transparent)]
     Config(#[from] ConfigError),
-    /// A variant name is not one.
-    #[error(transparent)]
-    Variant(#[from] UnknownVariant),
+    /// A variant name given with a flag is not one.
+    #[error("{flag}: {error}")]
+    Variant {
+        /// `--variant` or `--variants`.
+        flag: &'static str,
+        /// The name and the valid ones.
+        error: UnknownVariant,
+    },
     /// The plot.
     #[error(transparent)]
     Plot(#[from] PlotError),
@@ -128,6 +133,25 @@ pub fn members(base: &Gains, names: &[String]) -> Result<Vec<Member>, UnknownVar
             })
         })
         .collect()
+}
+
+/// The gains of `config` (joint `joint` of several), as `variant` names
+/// them if given (any of [`members`]' names, the paper's "o" ones too);
+/// a bad name is blamed on `--variant`.
+pub fn gains(
+    config: &Path,
+    variant: Option<&str>,
+    joint: Option<&str>,
+) -> Result<Gains, SimToolError> {
+    let base = load_controller(config, None, joint)?;
+    let Some(name) = variant else {
+        return Ok(base);
+    };
+    let mut m = members(&base, &[name.to_owned()]).map_err(|error| SimToolError::Variant {
+        flag: "--variant",
+        error,
+    })?;
+    Ok(m.remove(0).gains)
 }
 
 /// A finished run, labelled.
@@ -222,7 +246,8 @@ pub struct Request<'a> {
 /// any work.
 pub fn sim(req: &Request<'_>, variant: Option<&str>, csv: &Path) -> Result<(), SimToolError> {
     let names = variant.map(|v| [v.to_owned()]);
-    let (runs, _) = run_and_plot(req, names.as_ref().map(<[String; 1]>::as_slice))?;
+    let names = names.as_ref().map(|n| (&n[..], "--variant"));
+    let (runs, _) = run_and_plot(req, names)?;
     let file = std::fs::File::create(csv).map_err(|error| SimToolError::Create {
         path: csv.to_owned(),
         error,
@@ -239,7 +264,7 @@ pub fn compare(
     variants: &[String],
     out: impl Write,
 ) -> Result<(), SimToolError> {
-    let (runs, scenario) = run_and_plot(req, Some(variants))?;
+    let (runs, scenario) = run_and_plot(req, Some((variants, "--variants")))?;
     write_table(&runs, &scenario, out)
 }
 
@@ -247,7 +272,7 @@ pub fn compare(
 /// `None`) on the scenario and draws them side by side if asked.
 fn run_and_plot(
     req: &Request<'_>,
-    names: Option<&[String]>,
+    names: Option<(&[String], &'static str)>,
 ) -> Result<(Vec<Run>, Scenario), SimToolError> {
     if let Some(path) = req.plot {
         Format::of(path)?;
@@ -255,7 +280,9 @@ fn run_and_plot(
     let gains = load_controller(req.config, None, req.joint)?;
     let scenario = load_scenario(req.scenario)?;
     let own = [gains.variant().name().to_owned()];
-    let runs = run_members(&members(&gains, names.unwrap_or(&own))?, &scenario)?;
+    let (names, flag) = names.unwrap_or((&own, "controller.variant"));
+    let members = members(&gains, names).map_err(|error| SimToolError::Variant { flag, error })?;
+    let runs = run_members(&members, &scenario)?;
     if let Some(path) = req.plot {
         let columns: Vec<Column<'_>> = runs
             .iter()
