@@ -286,3 +286,33 @@ fn a_joint_without_a_scenario_or_an_unknown_one_is_named() {
         );
     }
 }
+
+#[test]
+fn the_demo_runs_from_any_directory_on_its_built_in_defaults() {
+    let dir = tempfile::tempdir().unwrap();
+    let out = Command::new(env!("CARGO_BIN_EXE_tbac"))
+        .current_dir(dir.path())
+        .args(["demo", "--plot", "demo.svg"])
+        .output()
+        .unwrap();
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let csv = std::fs::read_to_string(dir.path().join("demo.csv")).unwrap();
+    assert!(csv.lines().count() > 1000, "{csv}");
+    assert!(dir.path().join("demo.svg").exists());
+    // A file that is not a shipped example is still looked for here.
+    let out = Command::new(env!("CARGO_BIN_EXE_tbac"))
+        .current_dir(dir.path())
+        .args(["demo", "--config", "config/mine.toml"])
+        .output()
+        .unwrap();
+    assert!(!out.status.success());
+    assert!(
+        String::from_utf8_lossy(&out.stderr).contains("cannot read config/mine.toml"),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+}

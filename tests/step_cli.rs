@@ -103,7 +103,10 @@ fn unknown_variant_lists_the_valid_ones() {
     assert!(!out.status.success());
     let err = String::from_utf8(out.stderr).unwrap();
     // The flag is to blame, not the file.
-    assert!(err.contains("--variant: unknown controller variant \"cPX\""), "{err}");
+    assert!(
+        err.contains("--variant: unknown controller variant \"cPX\""),
+        "{err}"
+    );
     assert!(err.contains("cO, cP, cPA, cPB, cPBC, cPABC"), "{err}");
     assert!(out.stdout.is_empty());
     // The paper's "o" names are taken, as `tbac sim` takes them: M = 0.

@@ -209,6 +209,68 @@ pub fn load_scenario(path: &Path) -> Result<Scenario, ConfigError> {
     load(path, RawScenario::parse, RawScenario::validate)
 }
 
+/// The shipped examples, built in: `tbac demo` and the offline tools run
+/// them from any directory. Never the daemon's: a `tbacd` started in the
+/// wrong directory must not find a configuration it was not given.
+const EXAMPLES: [(&str, &str); 8] = [
+    ("config/vcan.toml", include_str!("../../config/vcan.toml")),
+    ("config/arm3.toml", include_str!("../../config/arm3.toml")),
+    ("config/paper.toml", include_str!("../../config/paper.toml")),
+    (
+        "config/scenarios/exp1.toml",
+        include_str!("../../config/scenarios/exp1.toml"),
+    ),
+    (
+        "config/scenarios/exp2.toml",
+        include_str!("../../config/scenarios/exp2.toml"),
+    ),
+    (
+        "config/scenarios/exp3.toml",
+        include_str!("../../config/scenarios/exp3.toml"),
+    ),
+    (
+        "config/scenarios/exp4.toml",
+        include_str!("../../config/scenarios/exp4.toml"),
+    ),
+    (
+        "config/scenarios/exp5.toml",
+        include_str!("../../config/scenarios/exp5.toml"),
+    ),
+];
+
+/// The built-in copy of `path`, if it names a shipped example (as
+/// `config/…`, relative) that is not there: the offline tools then read
+/// that copy.
+pub fn example(path: &Path) -> Option<&'static str> {
+    if path.exists() {
+        return None;
+    }
+    EXAMPLES
+        .iter()
+        .find(|(p, _)| Path::new(p) == path)
+        .map(|(_, text)| *text)
+}
+
+/// [`load_daemon`], or the built-in copy of a shipped example that is not
+/// here ([`example`]): for the offline tools only.
+pub fn load_daemon_or_example(path: &Path) -> Result<DaemonConfig, ConfigError> {
+    match example(path) {
+        Some(text) => from_text(path, text, RawDaemon::parse, |raw| {
+            raw.validate(Path::new("."))
+        }),
+        None => load_daemon(path),
+    }
+}
+
+/// [`load_scenario`], or the built-in copy of a shipped scenario that is
+/// not here ([`example`]).
+pub fn load_scenario_or_example(path: &Path) -> Result<Scenario, ConfigError> {
+    match example(path) {
+        Some(text) => from_text(path, text, RawScenario::parse, RawScenario::validate),
+        None => load_scenario(path),
+    }
+}
+
 /// Reads `path`, parses it with `parse` and validates it with `validate`,
 /// naming the file in every error.
 fn load<R, T>(
@@ -220,7 +282,18 @@ fn load<R, T>(
         path: path.to_owned(),
         error,
     })?;
-    let raw = parse(&text).map_err(|error| ConfigError::Parse {
+    from_text(path, &text, parse, validate)
+}
+
+/// Parses `text`, the contents of `path`, and validates it, naming the
+/// file in every error.
+fn from_text<R, T>(
+    path: &Path,
+    text: &str,
+    parse: impl FnOnce(&str) -> Result<R, toml::de::Error>,
+    validate: impl FnOnce(R) -> Result<T, Vec<String>>,
+) -> Result<T, ConfigError> {
+    let raw = parse(text).map_err(|error| ConfigError::Parse {
         path: path.to_owned(),
         error,
     })?;

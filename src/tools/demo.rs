@@ -7,7 +7,7 @@
 
 use crate::bus::{Bus, SocketCan};
 use crate::config::daemon::TriggerSample;
-use crate::config::{ConfigError, DaemonConfig, load_daemon};
+use crate::config::{ConfigError, DaemonConfig, load_daemon_or_example};
 use crate::control::UnknownVariant;
 use crate::daemon::run::{BusLoop, Control, RunError, RunStats, Timing};
 use crate::daemon::{JointLoop, telemetry};
@@ -222,7 +222,7 @@ pub struct Report {
 /// fails before any work.
 pub fn run(req: &Request<'_>) -> Result<Report, DemoError> {
     Format::of(req.plot)?;
-    let mut cfg = load_daemon(req.config)?;
+    let mut cfg = load_daemon_or_example(req.config)?;
     if let Some(name) = req.joint {
         let chosen = cfg.joint(Some(name)).map_err(|message| DemoError::Joint {
             config: req.config.to_owned(),

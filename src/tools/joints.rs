@@ -1,8 +1,10 @@
 //! Each joint's scenario for the tools that run or draw several joints
 //! (`tbac demo`, `tbac plot`): `--scenario FILE` for every joint, or
-//! `--scenario NAME=FILE` once per joint, read and validated.
+//! `--scenario NAME=FILE` once per joint, read and validated (a shipped
+//! scenario from its built-in copy where it is not there, so that the
+//! tools run from any directory).
 
-use crate::config::{ConfigError, load_scenario};
+use crate::config::{ConfigError, load_scenario_or_example};
 use crate::sim::Scenario;
 
 /// Why the joints' scenarios could not be had.
@@ -24,6 +26,6 @@ pub fn scenarios(names: &[&str], args: &[String]) -> Result<Vec<Scenario>, Scena
     let paths = crate::sim::scenario::per_joint(names, args).map_err(ScenarioError::Args)?;
     Ok(paths
         .iter()
-        .map(|p| load_scenario(p))
+        .map(|p| load_scenario_or_example(p))
         .collect::<Result<_, _>>()?)
 }
