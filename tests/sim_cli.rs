@@ -162,6 +162,50 @@ fn a_contact_that_swings_or_bounces_is_not_settled() {
 }
 
 #[test]
+fn help_works_however_it_is_asked_for() {
+    for args in [
+        &["--help"][..],
+        &["help"],
+        &["help", "--help"],
+        &["help", "sim"],
+        &["sim", "--help"],
+    ] {
+        let out = tbac(args);
+        assert!(out.status.success(), "{args:?}: {}", stderr(&out));
+        assert!(
+            String::from_utf8_lossy(&out.stdout).contains("Usage: tbac"),
+            "{args:?}"
+        );
+    }
+}
+
+#[test]
+fn an_event_outside_the_run_is_warned_about() {
+    let dir = tempfile::tempdir().unwrap();
+    let short = dir.path().join("short.toml");
+    let text = std::fs::read_to_string(path("config/scenarios/exp1.toml")).unwrap();
+    std::fs::write(
+        &short,
+        text.replacen("duration_s = 10.0", "duration_s = 5.0", 1),
+    )
+    .unwrap();
+    let out = sim(&short, &dir.path().join("x.csv"), &[]);
+    assert!(out.status.success(), "{}", stderr(&out));
+    let err = stderr(&out);
+    assert!(
+        err.contains("link_hold[0]: start_s = 6.5 is not before duration_s = 5: it never happens"),
+        "{err}"
+    );
+    // The shipped scenario as it is: no warning.
+    let out = sim(
+        &path("config/scenarios/exp1.toml"),
+        &dir.path().join("y.csv"),
+        &[],
+    );
+    assert_eq!(stderr(&out), "");
+}
+
+#[test]
 fn bad_inputs_are_named() {
     let dir = tempfile::tempdir().unwrap();
     let csv = dir.path().join("x.csv");

@@ -46,6 +46,7 @@ struct Cli {
 }
 
 fn main() -> ExitCode {
+    tbac::config::tool_log();
     let cli = Cli::parse();
     if let Some(dir) = cli.manual {
         return match tbac::tools::manual::write_all(Cli::command(), "1", &dir) {

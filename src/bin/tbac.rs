@@ -309,6 +309,17 @@ fn run(cli: Cli) -> anyhow::Result<()> {
 }
 
 fn main() -> ExitCode {
+    tbac::config::tool_log();
+    // clap's own `help` subcommand takes no flags: `tbac help --help`
+    // asks what `help` does, which is to print this.
+    let args: Vec<std::ffi::OsString> = std::env::args_os().collect();
+    if let [_, help, flag] = &args[..]
+        && help == "help"
+        && (flag == "--help" || flag == "-h")
+    {
+        let _ = <Cli as clap::CommandFactory>::command().print_long_help();
+        return ExitCode::SUCCESS;
+    }
     match run(Cli::parse()) {
         Ok(()) => ExitCode::SUCCESS,
         Err(e) => {

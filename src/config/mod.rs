@@ -271,6 +271,25 @@ pub fn load_scenario_or_example(path: &Path) -> Result<Scenario, ConfigError> {
     }
 }
 
+/// Logs a scenario's warnings (events outside the run), naming its file.
+pub fn warn_of(path: &Path, scenario: &Scenario) {
+    for w in scenario.warnings() {
+        tracing::warn!("{}: {w}", path.display());
+    }
+}
+
+/// Sets up the log of a command-line tool: warnings and errors on stderr,
+/// plain lines.
+pub fn tool_log() {
+    tracing_subscriber::fmt()
+        .with_writer(std::io::stderr)
+        .with_max_level(tracing::Level::WARN)
+        .without_time()
+        .with_target(false)
+        .with_ansi(false)
+        .init();
+}
+
 /// Reads `path`, parses it with `parse` and validates it with `validate`,
 /// naming the file in every error.
 fn load<R, T>(

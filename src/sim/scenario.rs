@@ -233,9 +233,15 @@ pub struct SensorFaults {
 #[derive(Clone, Debug, PartialEq)]
 pub struct Scenario {
     raw: RawScenario,
+    warnings: Vec<String>,
 }
 
 impl Scenario {
+    /// What is valid but likely not meant: events outside the run.
+    pub fn warnings(&self) -> &[String] {
+        &self.warnings
+    }
+
     /// The validated contents.
     pub fn get(&self) -> &RawScenario {
         &self.raw
@@ -328,6 +334,50 @@ impl RawScenario {
     /// Parses a scenario document.
     pub fn parse(text: &str) -> Result<RawScenario, toml::de::Error> {
         toml::from_str(text)
+    }
+
+    /// Events that start at or after `duration_s` (they never happen) or
+    /// end after it (they are cut short): a sentence each.
+    fn outside_duration(&self) -> Vec<String> {
+        let d = self.duration_s;
+        let spans = |name: &'static str, spans: Vec<(f64, f64)>| {
+            spans
+                .into_iter()
+                .enumerate()
+                .map(move |(i, (start, end))| (format!("{name}[{i}]"), start, end))
+        };
+        let of = |list: &[RawForce]| list.iter().map(|e| (e.start_s, e.end_s)).collect();
+        spans("sensor_force", of(&self.sensor_force))
+            .chain(spans("link_force", of(&self.link_force)))
+            .chain(spans("force_command", of(&self.force_command)))
+            .chain(spans(
+                "link_hold",
+                self.link_hold
+                    .iter()
+                    .map(|h| (h.start_s, h.end_s))
+                    .collect(),
+            ))
+            .chain(spans(
+                "sensor_fault",
+                self.sensor_fault
+                    .iter()
+                    .map(|e| (e.start_s, e.end_s))
+                    .collect(),
+            ))
+            .filter_map(|(key, start, end)| {
+                if start >= d {
+                    Some(format!(
+                        "{key}: start_s = {start} is not before duration_s = {d}: it never happens"
+                    ))
+                } else if end > d {
+                    Some(format!(
+                        "{key}: end_s = {end} is after duration_s = {d}: it is cut short"
+                    ))
+                } else {
+                    None
+                }
+            })
+            .collect()
     }
 
     /// Checks every rule and seals the scenario, or lists every problem.
@@ -449,7 +499,11 @@ impl RawScenario {
             }
         }
         if p.0.is_empty() {
-            Ok(Scenario { raw: self })
+            let warnings = self.outside_duration();
+            Ok(Scenario {
+                raw: self,
+                warnings,
+            })
         } else {
             Err(p.0)
         }

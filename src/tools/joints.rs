@@ -4,7 +4,7 @@
 //! scenario from its built-in copy where it is not there, so that the
 //! tools run from any directory).
 
-use crate::config::{ConfigError, load_scenario_or_example};
+use crate::config::{ConfigError, load_scenario_or_example, warn_of};
 use crate::sim::Scenario;
 
 /// Why the joints' scenarios could not be had.
@@ -26,6 +26,10 @@ pub fn scenarios(names: &[&str], args: &[String]) -> Result<Vec<Scenario>, Scena
     let paths = crate::sim::scenario::per_joint(names, args).map_err(ScenarioError::Args)?;
     Ok(paths
         .iter()
-        .map(|p| load_scenario_or_example(p))
+        .map(|p| {
+            let s = load_scenario_or_example(p)?;
+            warn_of(p, &s);
+            Ok::<_, ConfigError>(s)
+        })
         .collect::<Result<_, _>>()?)
 }

@@ -1,7 +1,7 @@
 //! `tbac sim` and `tbac compare`: closed-loop runs of the simulator, as CSV,
 //! a metrics table and plots in the layout of the paper's figures.
 
-use crate::config::{ConfigError, load_controller, load_scenario};
+use crate::config::{ConfigError, load_controller, load_scenario, warn_of};
 use crate::control::{GainParams, Gains, UnknownVariant, Variant};
 use crate::sim::metrics::{Metrics, metrics};
 use crate::sim::{Sample, Scenario, SimError, simulate};
@@ -279,6 +279,7 @@ fn run_and_plot(
     }
     let gains = load_controller(req.config, None, req.joint)?;
     let scenario = load_scenario(req.scenario)?;
+    warn_of(req.scenario, &scenario);
     let own = [gains.variant().name().to_owned()];
     let (names, flag) = names.unwrap_or((&own, "controller.variant"));
     let members = members(&gains, names).map_err(|error| SimToolError::Variant { flag, error })?;
