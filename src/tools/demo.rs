@@ -16,6 +16,7 @@ use crate::sim::servo::{ServeError, Servo, serve_lockstep_all};
 use crate::sim::{Scenario, WorldError};
 use crate::tools::joints::{self, ScenarioError};
 use crate::tools::plot::{self, Column, Format, PlotError, Row, Scales};
+use crate::wire::DaemonState;
 use crossbeam::queue::ArrayQueue;
 use std::fmt;
 use std::io::Write;
@@ -140,7 +141,11 @@ pub fn demo(
         let writer = s.spawn(|| {
             let mut rows = vec![Vec::new(); joints];
             telemetry::drain(&queue, &done, out, period, &names, |r| {
-                if let Some(joint) = rows.get_mut(r.joint) {
+                // The stop's record (zero torque, the run over) is in the
+                // CSV, not in the plot: it is no torque drop of the run.
+                if let Some(joint) = rows.get_mut(r.joint)
+                    && r.state != DaemonState::Stopped
+                {
                     joint.push(Row::of_record(r, period));
                 }
             })

@@ -137,6 +137,10 @@ pub fn read_joints(input: impl std::io::Read) -> Result<Vec<JointRows>, ReadErro
         });
     }
     let joint_at = header.iter().position(|h| h == JOINT_COLUMN);
+    // The daemon's telemetry: its stop's record (zero torque once the run
+    // is over) is not drawn, as it is no torque drop of the run.
+    let stopped = (crate::wire::DaemonState::Stopped as u8).to_string();
+    let state_at = header.iter().position(|h| h == "state");
     let mut joints: Vec<JointRows> = Vec::new();
     if joint_at.is_none() {
         joints.push(JointRows {
@@ -146,6 +150,9 @@ pub fn read_joints(input: impl std::io::Read) -> Result<Vec<JointRows>, ReadErro
     }
     for rec in r.records() {
         let rec = rec?;
+        if state_at.and_then(|k| rec.get(k)) == Some(stopped.as_str()) {
+            continue;
+        }
         let line = rec.position().map_or(0, csv::Position::line);
         let mut v = [0.0; 6];
         for ((slot, text), column) in v.iter_mut().zip(rec.iter()).zip(LEADING_COLUMNS) {
@@ -713,7 +720,9 @@ mod tests {
         let csv = "t,qs,qx,tau,f,fd,state,joint\n\
                    0.0,1,2,3,4,5,1,elbow\n\
                    0.0,6,7,8,9,10,1,wrist\n\
-                   0.001,11,12,13,14,15,1,elbow\n";
+                   0.001,11,12,13,14,15,1,elbow\n\
+                   0.002,11,12,0,14,15,3,elbow\n";
+        // The last, the stop's record (state 3, zero torque), is not drawn.
         let joints = read_joints(csv.as_bytes()).unwrap();
         let names: Vec<_> = joints.iter().map(|j| j.joint.as_deref()).collect();
         assert_eq!(names, [Some("elbow"), Some("wrist")]);
