@@ -336,6 +336,23 @@ fn layouts_from_a_dbc_by_name() {
     let (code, out, err) = check(&text, Some(&dbc));
     assert_eq!(code, 0, "{err}");
     assert!(out.contains("frame encoder: id 0x111"), "{out}");
+    // The names leave the message's counter out: said, not silent.
+    assert!(
+        format!("{out}{err}").contains("frames.encoder: message \"Servo_Feedback\" has a signal \"EncoderCounter\" that looks like a counter, but frames.encoder.counter does not name it"),
+        "{out}{err}"
+    );
+    let (_, out, err) = check(
+        &text.replacen(
+            "velocity = \"Velocity\"",
+            "velocity = \"Velocity\"\ncounter = \"EncoderCounter\"",
+            1,
+        ),
+        Some(&dbc),
+    );
+    assert!(
+        !format!("{out}{err}").contains("looks like a counter"),
+        "{out}{err}"
+    );
     // A name that is not there.
     let (code, _, err) = check(
         &text.replace("position = \"Angle\"", "position = \"Angel\""),

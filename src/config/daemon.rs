@@ -1349,7 +1349,7 @@ fn joint(
         }
     };
 
-    let mut layouts = frames(prefix, &j.frames, shared, base, p);
+    let mut layouts = frames(prefix, &j.frames, shared, base, p, warnings);
     let drive = drive(
         prefix,
         &j.drive.clone().unwrap_or_default(),
@@ -1761,6 +1761,7 @@ fn frames(
     shared: &Shared,
     base: &Path,
     p: &mut Problems,
+    warnings: &mut Vec<String>,
 ) -> Option<Layouts> {
     let sync = f.sync_id.map(FrameId::standard);
     p.check(
@@ -1802,7 +1803,18 @@ fn frames(
                     return None;
                 }
             };
-            match dbc::layouts(&text, &names(f, shared), sync) {
+            let names = names(f, shared);
+            for (part, message, signal) in dbc::unmapped_counters(&text, &names) {
+                let cost = if part == "torque" {
+                    "the daemon writes no counter there (a drive that checks one refuses the commands)"
+                } else {
+                    "the sequence of these frames is not checked"
+                };
+                warnings.push(format!(
+                    "{prefix}frames.{part}: message {message:?} has a signal {signal:?} that looks like a counter, but frames.{part}.counter does not name it: {cost}"
+                ));
+            }
+            match dbc::layouts(&text, &names, sync) {
                 Ok(l) => l,
                 Err(e) => {
                     p.check(

@@ -238,6 +238,41 @@ pub fn layouts(text: &str, names: &Names, sync: Option<FrameId>) -> Result<Layou
     })
 }
 
+/// The signals of each message in `names` that look like a rolling
+/// counter (the name has "counter" or "alive" in it, any case) but are not
+/// the one `names` maps as its counter: `(part, message, signal)`. A
+/// counter left out turns the check of that input's sequence off.
+pub fn unmapped_counters(text: &str, names: &Names) -> Vec<(&'static str, String, String)> {
+    let Ok(dbc) = Dbc::try_from(text) else {
+        return Vec::new();
+    };
+    let parts: [(&'static str, Option<&[Option<String>]>); 4] = [
+        ("encoder", Some(&names.encoder[..])),
+        ("force", Some(&names.force[..])),
+        ("force_b", names.force_b.as_ref().map(|n| &n[..])),
+        ("torque", Some(&names.torque[..])),
+    ];
+    parts
+        .into_iter()
+        .filter_map(|(part, list)| Some((part, list?)))
+        .flat_map(|(part, list)| {
+            let message = list.first().cloned().flatten().unwrap_or_default();
+            let mapped = list.last().cloned().flatten();
+            dbc.messages
+                .iter()
+                .filter(|m| m.name == message)
+                .flat_map(|m| m.signals.iter())
+                .filter(|sig| {
+                    let n = sig.name.to_lowercase();
+                    (n.contains("counter") || n.contains("alive"))
+                        && mapped.as_deref() != Some(sig.name.as_str())
+                })
+                .map(|sig| (part, message.clone(), sig.name.clone()))
+                .collect::<Vec<_>>()
+        })
+        .collect()
+}
+
 fn number(v: &NumericValue) -> f64 {
     match v {
         NumericValue::Uint(u) => *u as f64,
