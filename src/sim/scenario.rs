@@ -336,8 +336,9 @@ impl RawScenario {
         toml::from_str(text)
     }
 
-    /// Events that start at or after `duration_s` (they never happen) or
-    /// end after it (they are cut short): a sentence each.
+    /// Events that start at or after `duration_s`: they never happen, a
+    /// sentence each. (One that ends after it is the usual way to write
+    /// "to the end".)
     fn outside_duration(&self) -> Vec<String> {
         let d = self.duration_s;
         let spans = |name: &'static str, spans: Vec<(f64, f64)>| {
@@ -364,18 +365,9 @@ impl RawScenario {
                     .map(|e| (e.start_s, e.end_s))
                     .collect(),
             ))
-            .filter_map(|(key, start, end)| {
-                if start >= d {
-                    Some(format!(
-                        "{key}: start_s = {start} is not before duration_s = {d}: it never happens"
-                    ))
-                } else if end > d {
-                    Some(format!(
-                        "{key}: end_s = {end} is after duration_s = {d}: it is cut short"
-                    ))
-                } else {
-                    None
-                }
+            .filter(|&(_, start, _)| start >= d)
+            .map(|(key, start, _)| {
+                format!("{key}: start_s = {start} is not before duration_s = {d}: it never happens")
             })
             .collect()
     }
