@@ -8,7 +8,6 @@
 use crate::bus::{Bus, SocketCan};
 use crate::config::daemon::TriggerSample;
 use crate::config::{ConfigError, DaemonConfig, load_daemon_or_example};
-use crate::control::UnknownVariant;
 use crate::daemon::run::{BusLoop, Control, RunError, RunStats, Timing};
 use crate::daemon::{JointLoop, telemetry};
 use crate::safety::Fault;
@@ -30,17 +29,9 @@ pub enum DemoError {
     /// The daemon's configuration cannot be read or is invalid.
     #[error(transparent)]
     Config(#[from] ConfigError),
-    /// `--joint` names no joint of the configuration.
-    #[error("{}: {message}", config.display())]
-    Joint {
-        /// The configuration file.
-        config: PathBuf,
-        /// Which joints there are.
-        message: String,
-    },
-    /// `--variant` is not a variant.
-    #[error("--variant: {0}")]
-    Variant(#[from] UnknownVariant),
+    /// `--joint` or `--variant`.
+    #[error(transparent)]
+    Pick(#[from] joints::PickError),
     /// The joints' scenarios.
     #[error(transparent)]
     Scenario(#[from] ScenarioError),
@@ -228,18 +219,8 @@ pub struct Report {
 pub fn run(req: &Request<'_>) -> Result<Report, DemoError> {
     Format::of(req.plot)?;
     let mut cfg = load_daemon_or_example(req.config)?;
-    if let Some(name) = req.joint {
-        let chosen = cfg.joint(Some(name)).map_err(|message| DemoError::Joint {
-            config: req.config.to_owned(),
-            message,
-        })?;
-        cfg.joints = vec![chosen];
-    }
-    if let Some(v) = req.variant {
-        let v = v.parse()?;
-        for j in &mut cfg.joints {
-            j.gains = j.gains.with_variant(v);
-        }
+    if let Some(i) = joints::pick(&mut cfg, req.config, req.joint, req.variant)? {
+        cfg.joints = vec![cfg.joints.swap_remove(i)];
     }
     let names: Vec<&str> = cfg.joints.iter().map(|j| j.name.as_str()).collect();
     let scenarios = joints::scenarios(&names, req.scenarios)?;

@@ -26,9 +26,9 @@
 use crate::bus::{Event, socketcan_event};
 use crate::config::daemon::{Trigger, TriggerSample};
 use crate::config::{ConfigError, DaemonConfig, load_daemon};
-use crate::control::UnknownVariant;
 use crate::daemon::{Accepted, JointLoop, Record, Refused};
 use crate::safety::{BusFault, Fault};
+use crate::tools::joints;
 use crate::tools::plot::{self, Format, PlotError, Row, Series, SeriesPanel};
 use crate::wire::{DaemonState, Frame, FrameId, Status, WireError};
 use std::fmt;
@@ -42,17 +42,9 @@ pub enum ReplayError {
     /// The daemon's configuration cannot be read or is invalid.
     #[error(transparent)]
     Config(#[from] ConfigError),
-    /// `--joint` names no joint of the configuration.
-    #[error("{}: {message}", config.display())]
-    Joint {
-        /// The configuration file.
-        config: PathBuf,
-        /// Which joints there are.
-        message: String,
-    },
-    /// `--variant` is not a variant.
-    #[error("--variant: {0}")]
-    Variant(#[from] UnknownVariant),
+    /// `--joint` or `--variant`.
+    #[error(transparent)]
+    Pick(#[from] joints::PickError),
     /// A joint with a CiA 402 drive: its start-up and its RPDOs are not
     /// replayed yet.
     #[error("joint {0}: a CiA 402 drive's joint cannot be replayed yet")]
@@ -538,28 +530,9 @@ pub fn run(req: &Request<'_>) -> Result<Report, ReplayError> {
         Format::of(p)?;
     }
     let mut cfg = load_daemon(req.config)?;
-    let reported = match req.joint {
-        None => Vec::new(),
-        Some(name) => {
-            let chosen = cfg
-                .joint(Some(name))
-                .map_err(|message| ReplayError::Joint {
-                    config: req.config.to_owned(),
-                    message,
-                })?;
-            cfg.joints
-                .iter()
-                .position(|j| j.name == chosen.name)
-                .into_iter()
-                .collect()
-        }
-    };
-    if let Some(v) = req.variant {
-        let v = v.parse()?;
-        for j in &mut cfg.joints {
-            j.gains = j.gains.with_variant(v);
-        }
-    }
+    let reported: Vec<usize> = joints::pick(&mut cfg, req.config, req.joint, req.variant)?
+        .into_iter()
+        .collect();
     let file = std::fs::File::open(req.log).map_err(|error| ReplayError::Open {
         path: req.log.to_owned(),
         error,
