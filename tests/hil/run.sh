@@ -119,6 +119,9 @@ mount -t devtmpfs dev /mnt/dev
 # The tests' scratch files in the guest's memory, not over 9p.
 mkdir -p /mnt/dev/shm
 mount -t tmpfs tmpfs /mnt/dev/shm
+# Pseudo-terminals, for the tests that drive a terminal (tmux).
+mkdir -p /mnt/dev/pts
+mount -t devpts -o ptmxmode=0666 devpts /mnt/dev/pts
 for m in $can_modules; do chroot /mnt /sbin/insmod \$m 2>/dev/null; done
 chroot /mnt /bin/bash "\$tbac_cmd"
 echo \$? > /mnt\$tbac_status
