@@ -113,6 +113,41 @@ pub enum DbcError {
         "signal {0:?}: a CRC must be unsigned, little-endian, 8, 16 or 32 bits from a byte boundary"
     )]
     BadCrc(String),
+    /// An identifier wider than its kind: a 29-bit id written without the
+    /// extended flag (bit 31), which a reader would otherwise cut to 11
+    /// bits. Worded as cantools words it.
+    #[error("{kind} frame id {id:#x} is more than {bits} bits in message {message}")]
+    IdTooWide {
+        /// `Standard` or `Extended`.
+        kind: &'static str,
+        /// The identifier as written, without the extended flag.
+        id: u64,
+        /// 11 or 29.
+        bits: u8,
+        /// Message.
+        message: String,
+    },
+    /// Two messages of one file share a name: readers disagree on which
+    /// one the name means (cantools keeps the last).
+    #[error(
+        "message name {name:?} is used twice in one DBC file (ids {first} and {second}): rename one"
+    )]
+    DuplicateMessage {
+        /// The name.
+        name: String,
+        /// The first message's identifier.
+        first: FrameId,
+        /// The second's.
+        second: FrameId,
+    },
+    /// Two signals of one message share a name.
+    #[error("signal name {signal:?} is used twice in message {message:?}: rename one")]
+    DuplicateSignal {
+        /// Message.
+        message: String,
+        /// Signal.
+        signal: String,
+    },
 }
 
 /// The layouts `names` select from the DBC `text`; the SYNC id is left to
@@ -299,12 +334,86 @@ impl DbcMessage {
     }
 }
 
-/// Each DBC text parsed.
+/// Each DBC text parsed and checked as a whole file ([`check_ids`],
+/// [`check_names`]): a file another reader refuses, or reads otherwise,
+/// is refused here too.
 fn parse(texts: &[String]) -> Result<Vec<Dbc>, DbcError> {
     texts
         .iter()
-        .map(|t| Dbc::try_from(t.as_str()).map_err(|e| DbcError::Parse(format!("{e:?}"))))
+        .map(|t| {
+            check_ids(t)?;
+            let dbc = Dbc::try_from(t.as_str()).map_err(|e| DbcError::Parse(format!("{e:?}")))?;
+            check_names(&dbc)?;
+            Ok(dbc)
+        })
         .collect()
+}
+
+/// The file `text` parses and passes every whole-file check: for
+/// `--check-config` and the tools, which refuse a DBC before any name in
+/// it is looked up.
+pub fn check(text: &str) -> Result<(), DbcError> {
+    parse(&[text.to_owned()]).map(|_| ())
+}
+
+/// Every `BO_` identifier fits its kind. Read from the text, since the
+/// parser cuts a standard id to 16 bits: `BO_ 217056256` (0x0CF00400
+/// without the extended flag) would become 0x400, another device's frame.
+fn check_ids(text: &str) -> Result<(), DbcError> {
+    const EXTENDED: u64 = 1 << 31;
+    for line in text.lines() {
+        let mut words = line.split_whitespace();
+        if words.next() != Some("BO_") {
+            continue;
+        }
+        let Some(Ok(raw)) = words.next().map(str::parse::<u64>) else {
+            continue; // not a number: the parser reports it
+        };
+        let message = words
+            .next()
+            .unwrap_or_default()
+            .trim_end_matches(':')
+            .to_owned();
+        let (kind, id, bits) = if raw & EXTENDED != 0 {
+            ("Extended", raw & !EXTENDED, 29)
+        } else {
+            ("Standard", raw, 11)
+        };
+        if id >> bits != 0 {
+            return Err(DbcError::IdTooWide {
+                kind,
+                id,
+                bits,
+                message,
+            });
+        }
+    }
+    Ok(())
+}
+
+/// Message names are distinct in the file, and signal names in each
+/// message.
+fn check_names(dbc: &Dbc) -> Result<(), DbcError> {
+    let mut seen = std::collections::BTreeMap::new();
+    for m in &dbc.messages {
+        if let Some(first) = seen.insert(m.name.as_str(), m.id) {
+            return Err(DbcError::DuplicateMessage {
+                name: m.name.clone(),
+                first: frame_id(first),
+                second: frame_id(m.id),
+            });
+        }
+        let mut signals = std::collections::BTreeSet::new();
+        for s in &m.signals {
+            if !signals.insert(s.name.as_str()) {
+                return Err(DbcError::DuplicateSignal {
+                    message: m.name.clone(),
+                    signal: s.name.clone(),
+                });
+            }
+        }
+    }
+    Ok(())
 }
 
 /// The message `name` of the DBC files `texts`, with all its signals.
@@ -333,10 +442,7 @@ fn find_message<'a>(
         .iter()
         .find_map(|d| Some((d, d.messages.iter().find(|m| m.name == name)?)))
         .ok_or_else(|| DbcError::NoMessage(name.to_owned()))?;
-    let id = match m.id {
-        MessageId::Standard(id) => FrameId::standard(u32::from(id)),
-        MessageId::Extended(id) => FrameId { id, extended: true },
-    };
+    let id = frame_id(m.id);
     let crc_name = format!("{name}Crc");
     let e2e = m
         .signals
@@ -368,6 +474,14 @@ fn find_message<'a>(
         e2e,
     };
     Ok((dbc, m, msg))
+}
+
+/// A DBC identifier as the bus's.
+fn frame_id(id: MessageId) -> FrameId {
+    match id {
+        MessageId::Standard(id) => FrameId::standard(u32::from(id)),
+        MessageId::Extended(id) => FrameId { id, extended: true },
+    }
 }
 
 /// The signal `name` of message `m`.
@@ -451,5 +565,48 @@ mod tests {
             layouts(&["garbage".to_owned()], &Names::default(), None),
             Err(DbcError::Parse(_))
         ));
+    }
+
+    /// A DBC of `messages` (`BO_` blocks) after a minimal header.
+    fn file(messages: &str) -> String {
+        format!("VERSION \"\"\n\nNS_ :\n\nBS_:\n\nBU_: A\n\n{messages}")
+    }
+
+    #[test]
+    fn a_29_bit_id_without_the_extended_flag_is_refused_as_cantools_does() {
+        // 0x0CF00400 without bit 31: the parser alone would read 0x400.
+        let text = file("BO_ 217056256 Big: 8 A\n SG_ X : 0|8@1+ (1,0) [0|0] \"\" A\n");
+        let e = check(&text).unwrap_err();
+        assert_eq!(
+            e.to_string(),
+            "Standard frame id 0xcf00400 is more than 11 bits in message Big"
+        );
+        assert!(message(&[text], "Big").is_err());
+        let wide = file("BO_ 2415919104 Wide: 8 A\n"); // 0x10000000 | flag: fine
+        assert!(check(&wide).is_ok());
+        let wider = file("BO_ 4294967295 Wider: 8 A\n"); // 0x7FFFFFFF | flag
+        assert_eq!(
+            check(&wider).unwrap_err().to_string(),
+            "Extended frame id 0x7fffffff is more than 29 bits in message Wider"
+        );
+    }
+
+    #[test]
+    fn repeated_message_or_signal_names_are_refused_naming_both() {
+        let twice = file(
+            "BO_ 272 Encoder: 8 A\n SG_ P : 0|8@1+ (1,0) [0|0] \"\" A\n\n\
+             BO_ 273 Encoder: 8 A\n SG_ P : 0|8@1+ (1,0) [0|0] \"\" A\n",
+        );
+        assert_eq!(
+            check(&twice).unwrap_err().to_string(),
+            "message name \"Encoder\" is used twice in one DBC file (ids 0x110 and 0x111): rename one"
+        );
+        let signals = file(
+            "BO_ 272 Encoder: 8 A\n SG_ P : 0|8@1+ (1,0) [0|0] \"\" A\n SG_ P : 8|8@1+ (1,0) [0|0] \"\" A\n",
+        );
+        assert_eq!(
+            check(&signals).unwrap_err().to_string(),
+            "signal name \"P\" is used twice in message \"Encoder\": rename one"
+        );
     }
 }
