@@ -414,6 +414,17 @@ fn dbc_message(cx: &Context<'_>, key: &str, name: &str, p: &mut Problems) -> Opt
     }
 }
 
+/// The signal `name` of `m`, or why it cannot be used (absent, or
+/// multiplexed), in words.
+fn signal_of(m: &DbcMessage, name: &str) -> Result<Signal, String> {
+    m.signal(name).map_err(|e| match e {
+        dbc::DbcError::NoSignal { .. } => {
+            format!("message {:?} has no signal {name:?}", m.name)
+        }
+        other => other.to_string(),
+    })
+}
+
 /// A signal value as a number; booleans are 0 and 1.
 fn number(v: &toml::Value) -> Option<f64> {
     match v {
@@ -436,14 +447,12 @@ fn values(
     let mut out = Vec::new();
     for (name, v) in given {
         let k = format!("{key}.{name}");
-        let Ok(signal) = m.signal(name) else {
-            p.check(
-                false,
-                &k,
-                v,
-                &format!("message {:?} has no signal {name:?}", m.name),
-            );
-            continue;
+        let signal = match signal_of(m, name) {
+            Ok(s) => s,
+            Err(e) => {
+                p.check(false, &k, v, &e);
+                continue;
+            }
         };
         let Some(x) = number(v) else {
             p.check(false, &k, v, "must be a number");
@@ -683,14 +692,12 @@ fn watched(cx: &Context<'_>, key: &str, w: &RawWatch, p: &mut Problems) -> Optio
         .iter()
         .filter_map(|(name, bits)| {
             let k = format!("{key}.{name}");
-            let Ok(signal) = m.signal(name) else {
-                p.check(
-                    false,
-                    &k,
-                    "a table",
-                    &format!("message {:?} has no signal {name:?}", m.name),
-                );
-                return None;
+            let signal = match signal_of(&m, name) {
+                Ok(s) => s,
+                Err(e) => {
+                    p.check(false, &k, "a table", &e);
+                    return None;
+                }
             };
             let all = u64::MAX >> (64 - u32::from(signal.length.clamp(1, 64)));
             for (what, v) in [

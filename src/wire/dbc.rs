@@ -13,7 +13,9 @@ use super::layout::{
 };
 use super::signal::{ByteOrder, Kind, Signal};
 use super::{CrcKind, E2e, FrameId};
-use can_dbc::{Dbc, MessageId, NumericValue, SignalExtendedValueType, ValueType};
+use can_dbc::{
+    Dbc, MessageId, MultiplexIndicator, NumericValue, SignalExtendedValueType, ValueType,
+};
 
 /// The shipped DBC, describing [`Layouts::default_fd`].
 pub const SHIPPED: &str = include_str!("../../config/tbac.dbc");
@@ -139,6 +141,19 @@ pub enum DbcError {
         first: FrameId,
         /// The second's.
         second: FrameId,
+    },
+    /// A multiplexed signal for a role tbac reads or writes: it is valid
+    /// only in frames whose multiplexer selects it, and tbac reads every
+    /// frame of a message alike (a temperature page would become a
+    /// position).
+    #[error(
+        "signal {signal:?} of message {message:?} is multiplexed (m…): tbac reads every frame of a message alike, so it cannot take a signal that only some pages carry; map a signal every frame carries"
+    )]
+    Multiplexed {
+        /// Message.
+        message: String,
+        /// Signal.
+        signal: String,
     },
     /// Two signals of one message share a name.
     #[error("signal name {signal:?} is used twice in message {message:?}: rename one")]
@@ -316,21 +331,30 @@ pub struct DbcMessage {
     pub name: String,
     /// Identifier, length and CRC.
     pub msg: Message,
-    /// Its signals (the CRC among them, if it has one).
-    pub signals: Vec<(String, Signal)>,
+    /// Its signals (the CRC among them, if it has one), each with
+    /// whether it is multiplexed (carried by some pages only).
+    pub signals: Vec<(String, Signal, bool)>,
 }
 
 impl DbcMessage {
-    /// The signal `name`.
+    /// The signal `name`; a multiplexed one is refused
+    /// ([`DbcError::Multiplexed`]).
     pub fn signal(&self, name: &str) -> Result<Signal, DbcError> {
-        self.signals
+        let (_, s, multiplexed) = self
+            .signals
             .iter()
-            .find(|(n, _)| n == name)
-            .map(|(_, s)| *s)
+            .find(|(n, _, _)| n == name)
             .ok_or_else(|| DbcError::NoSignal {
                 message: self.name.clone(),
                 signal: name.to_owned(),
-            })
+            })?;
+        if *multiplexed {
+            return Err(DbcError::Multiplexed {
+                message: self.name.clone(),
+                signal: name.to_owned(),
+            });
+        }
+        Ok(*s)
     }
 }
 
@@ -426,7 +450,7 @@ pub fn message(texts: &[String], name: &str) -> Result<DbcMessage, DbcError> {
         signals: m
             .signals
             .iter()
-            .map(|s| (s.name.clone(), convert(dbc, m.id, s)))
+            .map(|s| (s.name.clone(), convert(dbc, m.id, s), multiplexed(s)))
             .collect(),
     })
 }
@@ -449,6 +473,12 @@ fn find_message<'a>(
         .iter()
         .find(|x| x.name == crc_name)
         .map(|c| {
+            if multiplexed(c) {
+                return Err(DbcError::Multiplexed {
+                    message: name.to_owned(),
+                    signal: crc_name.clone(),
+                });
+            }
             let kind = match c.size {
                 8 => Some(CrcKind::Crc8SaeJ1850),
                 16 => Some(CrcKind::Crc16),
@@ -494,7 +524,24 @@ fn find_signal(dbc: &Dbc, m: &can_dbc::Message, name: &str) -> Result<Signal, Db
             message: m.name.clone(),
             signal: name.to_owned(),
         })?;
+    if multiplexed(found) {
+        return Err(DbcError::Multiplexed {
+            message: m.name.clone(),
+            signal: name.to_owned(),
+        });
+    }
     Ok(convert(dbc, m.id, found))
+}
+
+/// Whether `s` is carried only by the frames whose multiplexer selects it
+/// (`m<n>` or `m<n>M`; extended multiplexing's `SG_MUL_VAL_` only narrows
+/// which pages those are).
+fn multiplexed(s: &can_dbc::Signal) -> bool {
+    matches!(
+        s.multiplexer_indicator,
+        MultiplexIndicator::MultiplexedSignal(_)
+            | MultiplexIndicator::MultiplexorAndMultiplexedSignal(_)
+    )
 }
 
 fn number(v: &NumericValue) -> f64 {
@@ -608,5 +655,39 @@ mod tests {
             check(&signals).unwrap_err().to_string(),
             "signal name \"P\" is used twice in message \"Encoder\": rename one"
         );
+    }
+
+    #[test]
+    fn multiplexed_signals_are_refused_for_every_role_by_name() {
+        // The review's MuxEncoder: page 1's temperature would have been
+        // read as the position.
+        let mux = file(
+            "BO_ 273 MuxEncoder: 8 A\n SG_ Page M : 0|8@1+ (1,0) [0|0] \"\" A\n \
+             SG_ Position m0 : 8|32@1- (5e-07,0) [0|0] \"rad\" A\n \
+             SG_ Temperature m1 : 8|32@1- (5e-07,0) [0|0] \"degC\" A\n \
+             SG_ Counter : 40|8@1+ (1,0) [0|0] \"\" A\n",
+        );
+        let mut n = Names::default();
+        n.encoder = [
+            Some("MuxEncoder".into()),
+            Some("Position".into()),
+            None,
+            None,
+            Some("Counter".into()),
+        ];
+        let texts = [mux.clone(), SHIPPED.to_owned()];
+        let e = layouts(&texts, &n, None).unwrap_err();
+        assert!(
+            matches!(&e, DbcError::Multiplexed { message, signal } if message == "MuxEncoder" && signal == "Position"),
+            "{e}"
+        );
+        let m = message(&texts, "MuxEncoder").unwrap();
+        assert!(matches!(
+            m.signal("Temperature"),
+            Err(DbcError::Multiplexed { .. })
+        ));
+        // The multiplexer and the plain signals every page carries are
+        // taken.
+        assert!(m.signal("Page").is_ok() && m.signal("Counter").is_ok());
     }
 }
