@@ -1099,3 +1099,46 @@ BO_ 2 RFT_B: 8 Sensor
         "{err}"
     );
 }
+
+#[test]
+fn max_delta_counter_is_bounded_by_the_second_force_frames_counter_too() {
+    // Issue 21.4 / 20.3: the ODrive/Net F/T example's only counter is
+    // SampleB's 16-bit sample number; 65535 would take a frame one period
+    // old as 65534 lost samples.
+    let (code, err) = odrive_with(
+        "dbc = [\"odrive.dbc\"",
+        "max_delta_counter = 65535\ndbc = [\"odrive.dbc\"",
+    );
+    assert_eq!(code, 1, "{err}");
+    assert!(
+        err.contains(
+            "frames.max_delta_counter = 65535: must be 1 … 32767 (below half the range of frames.force_b's 16-bit counter)"
+        ),
+        "{err}"
+    );
+    let (code, err) = odrive_with(
+        "dbc = [\"odrive.dbc\"",
+        "max_delta_counter = 32767\ndbc = [\"odrive.dbc\"",
+    );
+    assert_eq!(code, 0, "{err}");
+    // The sample number narrowed to 4 bits: 15 would take 1, 2, 3, 4, 3, 2
+    // (replays after 4); 7 is the largest step.
+    let dir = tempfile::tempdir().unwrap();
+    let text = odrive_example(dir.path()).replacen(
+        "dbc = [\"odrive.dbc\"",
+        "max_delta_counter = 15\ndbc = [\"odrive.dbc\"",
+        1,
+    );
+    let dbc = std::fs::read_to_string(dir.path().join("ati-netft.dbc")).unwrap();
+    let narrowed = dbc.replacen("SampleNumber : 48|16@1+", "SampleNumber : 48|4@1+", 1);
+    assert_ne!(dbc, narrowed);
+    std::fs::write(dir.path().join("ati-netft.dbc"), narrowed).unwrap();
+    let path = dir.path().join("odrive.toml");
+    std::fs::write(&path, text).unwrap();
+    let (code, _, err) = check_file(&path);
+    assert_eq!(code, 1, "{err}");
+    assert!(
+        err.contains("max_delta_counter = 15: must be 1 … 7 (below half the range of frames.force_b's 4-bit counter)"),
+        "{err}"
+    );
+}

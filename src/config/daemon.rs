@@ -2021,21 +2021,26 @@ fn frames(
     let max_delta = f
         .max_delta_counter
         .unwrap_or(crate::wire::MAX_DELTA_COUNTER);
-    let counter_bits = [layouts.encoder.counter, layouts.force.a.counter]
-        .into_iter()
-        .flatten()
-        .map(|c| c.length)
-        .min()
-        .unwrap_or(64);
-    let half = 1u64
-        .checked_shl(u32::from(counter_bits.clamp(1, 64)) - 1)
-        .unwrap_or(u64::MAX);
+    // Every counter a Sequence checks: the encoder's, and the force
+    // sample's from either of its frames (ATI's sample number is in its
+    // second). The narrowest bounds the step, else a frame a whole wrap
+    // old would pass as fresh.
+    let (counter_bits, narrowest) = [
+        ("encoder", layouts.encoder.counter),
+        ("force", layouts.force.a.counter),
+        ("force_b", layouts.force.b.and_then(|b| b.counter)),
+    ]
+    .into_iter()
+    .filter_map(|(part, c)| Some((c?.length.clamp(1, 64), part)))
+    .min()
+    .unwrap_or((64, "none"));
+    let half = 1u64 << (counter_bits - 1);
     p.check(
         max_delta >= 1 && max_delta < half,
         &format!("{prefix}frames.max_delta_counter"),
         max_delta,
         &format!(
-            "must be 1 … {} (below half the {counter_bits}-bit counters' range)",
+            "must be 1 … {} (below half the range of frames.{narrowest}'s {counter_bits}-bit counter)",
             half - 1
         ),
     );
