@@ -1142,3 +1142,73 @@ fn max_delta_counter_is_bounded_by_the_second_force_frames_counter_too() {
         "{err}"
     );
 }
+
+/// The ODrive example in a scratch directory, with `dbc_edit` applied to
+/// its odrive.dbc and `from` replaced by `to` in the example: loaded.
+fn odrive_loaded(
+    dbc_edit: impl Fn(String) -> String,
+    from: &str,
+    to: &str,
+) -> Result<tbac::config::DaemonConfig, ConfigError> {
+    let dir = tempfile::tempdir().unwrap();
+    let text = odrive_example(dir.path());
+    assert!(text.contains(from), "no {from:?}");
+    let dbc_path = dir.path().join("odrive.dbc");
+    let dbc = std::fs::read_to_string(&dbc_path).unwrap();
+    std::fs::write(&dbc_path, dbc_edit(dbc)).unwrap();
+    let path = dir.path().join("odrive.toml");
+    std::fs::write(&path, text.replacen(from, to, 1)).unwrap();
+    load_daemon(&path)
+}
+
+#[test]
+fn crc8_h2f_seals_commands_and_checks_watched_messages_too() {
+    use tbac::wire::{CrcKind, E2e, Frame};
+    // Issue 21.3: an 8-bit CRC in the on_fault command's message and in
+    // the watched heartbeat; frames.crc8 = "h2f" must hold for both.
+    let with_crcs = |d: String| {
+        d.replacen(
+            " SG_ Controller_Error_Flag : 56|1@1+ (1,0) [0|1] \"\" Master\n SG_ Trajectory_Done_Flag : 63|1@1+ (1,0) [0|1] \"\" Master\n",
+            " SG_ Axis0_HeartbeatCrc : 56|8@1+ (1,0) [0|255] \"\" Master\n",
+            1,
+        )
+        .replacen(
+            " SG_ Axis_Requested_State : 0|32@1+ (1,0) [0|4294967295] \"\" ODrive_Axis0\n",
+            " SG_ Axis_Requested_State : 0|32@1+ (1,0) [0|4294967295] \"\" ODrive_Axis0\n SG_ Axis0_Set_Axis_StateCrc : 56|8@1+ (1,0) [0|255] \"\" ODrive_Axis0\n",
+            1,
+        )
+    };
+    let config = odrive_loaded(
+        with_crcs,
+        "dbc = [\"odrive.dbc\"",
+        "crc8 = \"h2f\"\ndbc = [\"odrive.dbc\"",
+    )
+    .unwrap();
+    let j = &config.joints[0];
+    let h2f = E2e {
+        kind: CrcKind::Crc8H2f,
+        offset: 7,
+    };
+    let j1850 = E2e {
+        kind: CrcKind::Crc8SaeJ1850,
+        offset: 7,
+    };
+    let on_fault = &j.drive_device.commands.on_fault[0].frame;
+    assert_eq!(h2f.check(on_fault.id, on_fault.payload()), Ok(()));
+    assert!(j1850.check(on_fault.id, on_fault.payload()).is_err());
+    let mut watch = j.drive_device.watch[0].clone();
+    let heartbeat = |e: E2e| {
+        let mut p = [0, 0, 0, 0, 8, 0, 0, 0];
+        e.seal(watch.msg.id, &mut p);
+        Frame::new(watch.msg.id, &p).unwrap()
+    };
+    let (good, bad) = (heartbeat(h2f), heartbeat(j1850));
+    assert_eq!(watch.feed(&good), Some(Ok(())));
+    assert!(matches!(
+        watch.feed(&bad),
+        Some(Err(tbac::wire::WireError::Crc { .. }))
+    ));
+    // The start's awaited reply is the same heartbeat, checked the same way.
+    let (expect, _) = j.drive_device.commands.at_start[2].expect.clone().unwrap();
+    assert!(expect.matches(&good) && !expect.matches(&bad));
+}

@@ -1454,7 +1454,7 @@ fn joint(
 
     let framed = frames(prefix, &j.frames, shared, base, p, warnings);
     let (mut layouts, dbc_text) = match framed {
-        Some((l, t)) => (Some(l), Some(t)),
+        Some((l, t, framing)) => (Some(l), Some((t, framing))),
         None => (None, None),
     };
     let drive = drive(
@@ -1564,11 +1564,11 @@ fn joint(
         p,
     );
     let timer = matches!(shared.trigger, Some(Trigger::Timer { .. }));
-    let devices = dbc_text.as_deref().and_then(|text| {
+    let devices = dbc_text.as_ref().and_then(|(text, framing)| {
         let cx = device::Context {
             prefix,
             dbc: text,
-            id_offset: j.frames.id_offset,
+            framing: *framing,
             fd: shared.fd,
             period_s: shared.period,
             timer,
@@ -1939,7 +1939,7 @@ fn frames(
     base: &Path,
     p: &mut Problems,
     warnings: &mut Vec<String>,
-) -> Option<(Layouts, Vec<String>)> {
+) -> Option<(Layouts, Vec<String>, Framing)> {
     let sync = f.sync_id.map(FrameId::standard);
     p.check(
         shared.reset_by_frame || f.reset.is_none(),
@@ -2045,24 +2045,48 @@ fn frames(
         ),
     );
     layouts.max_delta_counter = max_delta;
-    match f.crc8.as_deref() {
-        None | Some("sae_j1850") => {}
-        Some("h2f") => layouts.each_message(|m: &mut Message| {
-            if let Some(e) = &mut m.e2e
-                && e.kind == CrcKind::Crc8SaeJ1850
-            {
-                e.kind = CrcKind::Crc8H2f;
-            }
-        }),
-        Some(other) => p.check(
-            false,
-            &format!("{prefix}frames.crc8"),
-            format!("{other:?}"),
-            "must be \"sae_j1850\" or \"h2f\"",
-        ),
+    let crc8 = match f.crc8.as_deref() {
+        None | Some("sae_j1850") => CrcKind::Crc8SaeJ1850,
+        Some("h2f") => CrcKind::Crc8H2f,
+        Some(other) => {
+            p.check(
+                false,
+                &format!("{prefix}frames.crc8"),
+                format!("{other:?}"),
+                "must be \"sae_j1850\" or \"h2f\"",
+            );
+            CrcKind::Crc8SaeJ1850
+        }
+    };
+    let framing = Framing {
+        id_offset: f.id_offset,
+        crc8,
+    };
+    layouts.each_message(|m: &mut Message| framing.apply(m));
+    Some((layouts, texts, framing))
+}
+
+/// What `[frames]` changes in every message of a joint's DBC, the
+/// layout's and the device frames' alike (one path, so a command or a
+/// watched message is sealed and checked as the samples are).
+#[derive(Clone, Copy, Debug)]
+pub(super) struct Framing {
+    /// `frames.id_offset`, added to every identifier.
+    pub id_offset: u32,
+    /// `frames.crc8`: the algorithm of 8-bit CRC signals.
+    pub crc8: CrcKind,
+}
+
+impl Framing {
+    /// `m` as the joint's bus carries it.
+    pub(super) fn apply(&self, m: &mut Message) {
+        m.id.id = m.id.id.saturating_add(self.id_offset);
+        if let Some(e) = &mut m.e2e
+            && e.kind.width() == 1
+        {
+            e.kind = self.crc8;
+        }
     }
-    layouts.each_message(|m: &mut Message| m.id.id = m.id.id.saturating_add(f.id_offset));
-    Some((layouts, texts))
 }
 
 /// DBC names from the `[frames.*]` tables, the shipped file's elsewhere;

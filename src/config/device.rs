@@ -282,8 +282,8 @@ pub(super) struct Context<'a> {
     pub prefix: &'a str,
     /// The DBC files' texts (the shipped one without `frames.dbc`).
     pub dbc: &'a [String],
-    /// `frames.id_offset`.
-    pub id_offset: u32,
+    /// `frames.id_offset` and `frames.crc8`, applied to every message.
+    pub framing: super::daemon::Framing,
     /// `bus.fd`.
     pub fd: bool,
     /// `realtime.period_s`.
@@ -395,11 +395,12 @@ pub(super) fn device(
     (p.0.len() == before).then_some(device)
 }
 
-/// The DBC message `name`, shifted by `id_offset`.
+/// The DBC message `name` as the joint's bus carries it (`frames.id_offset`
+/// and `frames.crc8` applied).
 fn dbc_message(cx: &Context<'_>, key: &str, name: &str, p: &mut Problems) -> Option<DbcMessage> {
     match dbc::message(cx.dbc, name) {
         Ok(mut m) => {
-            m.msg.id.id = m.msg.id.id.saturating_add(cx.id_offset);
+            cx.framing.apply(&mut m.msg);
             Some(m)
         }
         Err(e) => {
@@ -535,7 +536,7 @@ fn command(cx: &Context<'_>, key: &str, c: &RawCommand, p: &mut Problems) -> Opt
                 );
             }
             let id = FrameId {
-                id: raw_id.saturating_add(cx.id_offset),
+                id: raw_id.saturating_add(cx.framing.id_offset),
                 extended: c.extended.unwrap_or(false),
             };
             p.check(
@@ -630,7 +631,7 @@ fn expect(cx: &Context<'_>, key: &str, e: &RawCommand, p: &mut Problems) -> Opti
         }
         (None, Some(raw_id)) => {
             let id = FrameId {
-                id: raw_id.saturating_add(cx.id_offset),
+                id: raw_id.saturating_add(cx.framing.id_offset),
                 extended: e.extended.unwrap_or(false),
             };
             let data = e.data.clone().unwrap_or_default();
