@@ -1,7 +1,8 @@
 """tbac's end-to-end CRC, written apart from the daemon's Rust (which uses
 the `crc` crate): CRC-16/CCITT-FALSE (AUTOSAR E2E Profile 5) over the
 payload with the CRC's two bytes taken as zero, then the frame's
-identifier as 4 bytes little-endian; stored little-endian where the
+identifier as 4 bytes little-endian (bit 31 set for an extended id, as
+SocketCAN's CAN_EFF_FLAG); stored little-endian where the
 message's `<name>Crc` signal of config/tbac.dbc sits."""
 
 
@@ -30,7 +31,8 @@ def crc_of(msg, data: bytes) -> int:
     off = _offset(msg)
     body = bytearray(data)
     body[off:off + 2] = b"\0\0"
-    return crc16(bytes(body) + msg.frame_id.to_bytes(4, "little"))
+    data_id = msg.frame_id | (1 << 31 if msg.is_extended_frame else 0)
+    return crc16(bytes(body) + data_id.to_bytes(4, "little"))
 
 
 def seal(msg, signals: dict) -> bytes:

@@ -4,8 +4,11 @@
 //! made for, fails the check and is refused before anything is decoded.
 //!
 //! The CRC runs over the payload with its own bytes taken as zero, then
-//! the data id: the frame's identifier as 4 bytes, little-endian (so a
-//! frame copied onto another identifier fails). It is stored little-endian
+//! the data id: the frame's identifier as 4 bytes, little-endian, with bit
+//! 31 set for an extended (29-bit) identifier, as SocketCAN's
+//! `CAN_EFF_FLAG` marks it (so a frame copied onto another identifier, or
+//! from standard 0x110 onto extended 0x110, fails; a standard id's data id
+//! is the identifier alone, as before). It is stored little-endian
 //! at a byte offset. The algorithms are the E2E profiles' own, from the
 //! `crc` crate's catalogue:
 //!
@@ -82,7 +85,7 @@ impl E2e {
         if let Some(gap) = buf.get_mut(start..end.min(len)) {
             gap.fill(0);
         }
-        buf[len..len + 4].copy_from_slice(&id.id.to_le_bytes());
+        buf[len..len + 4].copy_from_slice(&data_id(id).to_le_bytes());
         let data = &buf[..len + 4];
         match self.kind {
             CrcKind::Crc8SaeJ1850 => u32::from(CRC8_SAE_J1850.checksum(data)),
@@ -122,6 +125,13 @@ impl E2e {
     }
 }
 
+/// The identifier as the CRC covers it: bit 31 tells extended from
+/// standard (the 29 bits never reach it).
+fn data_id(id: FrameId) -> u32 {
+    const EXTENDED: u32 = 1 << 31;
+    if id.extended { id.id | EXTENDED } else { id.id }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -149,8 +159,18 @@ mod tests {
             let mut p = [0x5Au8; 16];
             e.seal(id, &mut p);
             assert_eq!(e.check(id, &p), Ok(()));
-            // Another identifier: the data id differs.
+            // Another identifier: the data id differs; so does the same
+            // number as an extended identifier.
             assert!(e.check(FrameId::standard(0x111), &p).is_err(), "{kind:?}");
+            let extended = FrameId {
+                id: 0x110,
+                extended: true,
+            };
+            assert!(e.check(extended, &p).is_err(), "{kind:?} extended");
+            let mut q = p;
+            e.seal(extended, &mut q);
+            assert_eq!(e.check(extended, &q), Ok(()));
+            assert!(e.check(id, &q).is_err(), "{kind:?} standard");
             for bit in 0..128 {
                 let mut q = p;
                 q[bit / 8] ^= 1 << (bit % 8);
