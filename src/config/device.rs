@@ -148,29 +148,47 @@ pub struct Expect {
     pub msg: Message,
     /// Signal names, where they are, and the raw values they must have.
     pub values: Vec<(String, Signal, u64)>,
+    /// A raw reply (`id`, `data`): the payload need only start with the
+    /// bytes given (`msg.len` of them), as documented; a DBC message's
+    /// reply has the message's length (and CRC).
+    pub prefix: bool,
 }
 
 impl Expect {
     /// Whether `frame` is the reply.
     pub fn matches(&self, frame: &Frame) -> bool {
-        !frame.is_remote()
-            && self.msg.payload(frame).is_ok_and(|d| {
-                self.values
-                    .iter()
-                    .all(|(_, s, raw)| s.decode_raw(d) == *raw)
-            })
+        self.data(frame).is_some_and(|d| {
+            self.values
+                .iter()
+                .all(|(_, s, raw)| s.decode_raw(d) == *raw)
+        })
     }
 
     /// What `frame` (of the awaited message) says instead, e.g.
     /// `Axis_State = 1`; `None` for another frame.
     pub fn instead(&self, frame: &Frame) -> Option<String> {
-        let d = self.msg.payload(frame).ok()?;
+        let d = self.data(frame)?;
         let said: Vec<String> = self
             .values
             .iter()
             .map(|(n, s, _)| format!("{n} = {}", s.decode_raw(d)))
             .collect();
         Some(said.join(", "))
+    }
+
+    /// The payload of `frame` if it is of the awaited message: a data
+    /// frame of its identifier with its length (at least the bytes given,
+    /// for a raw reply) and CRC.
+    fn data<'a>(&self, frame: &'a Frame) -> Option<&'a [u8]> {
+        if frame.is_remote() {
+            return None;
+        }
+        if self.prefix {
+            let d = frame.payload();
+            (frame.id == self.msg.id && d.len() >= usize::from(self.msg.len)).then_some(d)
+        } else {
+            self.msg.payload(frame).ok()
+        }
     }
 }
 
@@ -627,6 +645,7 @@ fn expect(cx: &Context<'_>, key: &str, e: &RawCommand, p: &mut Problems) -> Opti
                 },
                 msg: m.msg,
                 values,
+                prefix: false,
             })
         }
         (None, Some(raw_id)) => {
@@ -658,6 +677,7 @@ fn expect(cx: &Context<'_>, key: &str, e: &RawCommand, p: &mut Problems) -> Opti
                     e2e: None,
                 },
                 values,
+                prefix: true,
             })
         }
         _ => {
@@ -745,4 +765,54 @@ fn watched(cx: &Context<'_>, key: &str, w: &RawWatch, p: &mut Problems) -> Optio
         .ceil()
         .clamp(1.0, f64::from(u32::MAX)) as u32;
     (p.0.len() == before).then(|| Watch::new(leak(&w.message), m.msg, timeout_cycles, signals))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::config::daemon::Framing;
+    use crate::wire::CrcKind;
+
+    fn cx() -> Context<'static> {
+        Context {
+            prefix: "",
+            dbc: &[],
+            framing: Framing {
+                id_offset: 0,
+                crc8: CrcKind::Crc8SaeJ1850,
+            },
+            fd: false,
+            period_s: 0.001,
+            timer: true,
+        }
+    }
+
+    #[test]
+    fn a_raw_expect_matches_the_first_bytes_of_a_longer_reply() -> Result<(), String> {
+        // Issue 21.7: `data = [0x60]` awaits an 8-byte SDO reply starting
+        // 60, as docs/configuration.md promises.
+        let raw = RawCommand {
+            id: Some(0x581),
+            data: Some(vec![0x60]),
+            ..RawCommand::default()
+        };
+        let mut p = Problems::default();
+        let e = expect(&cx(), "drive.commands.at_start[0].expect", &raw, &mut p)
+            .ok_or("no expect")?;
+        assert!(p.0.is_empty(), "{:?}", p.0);
+        let id = FrameId::standard(0x581);
+        let frame = |d: &[u8]| Frame::new(id, d).ok_or("frame");
+        assert!(e.matches(&frame(&[0x60, 0x40, 0x60, 0, 0, 0, 0, 0])?));
+        assert!(e.matches(&frame(&[0x60])?));
+        assert!(!e.matches(&frame(&[0x80, 0x40, 0x60, 0, 0, 0, 0, 0])?));
+        assert!(!e.matches(&frame(&[])?), "shorter than the bytes given");
+        let other = Frame::new(FrameId::standard(0x582), &[0x60]).ok_or("frame")?;
+        assert!(!e.matches(&other));
+        assert!(!e.matches(&Frame::remote(id, 1).ok_or("rtr")?));
+        assert_eq!(
+            e.instead(&frame(&[0x80, 0, 0, 0, 0, 0, 0, 0])?).as_deref(),
+            Some("byte 0 = 128")
+        );
+        Ok(())
+    }
 }
