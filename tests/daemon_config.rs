@@ -558,8 +558,9 @@ fn signals_must_fit_and_not_overlap() {
     );
     let (code, _, err) = check(&text, Some(&too_long));
     assert_eq!(code, 1, "{err}");
+    // Refused with the file, as cantools refuses it.
     assert!(
-        err.contains("frames.force.counter") && err.contains("does not fit"),
+        err.contains("frames.dbc = \"drive.dbc\": The signal ForceCounter does not fit in message Force"),
         "{err}"
     );
 }
@@ -1211,4 +1212,44 @@ fn crc8_h2f_seals_commands_and_checks_watched_messages_too() {
     // The start's awaited reply is the same heartbeat, checked the same way.
     let (expect, _) = j.drive_device.commands.at_start[2].expect.clone().unwrap();
     assert!(expect.matches(&good) && !expect.matches(&bad));
+}
+
+#[test]
+fn device_frames_and_sync_id_are_validated_like_the_layouts() {
+    // Issue 21.8. A 12-byte DBC message sent on_fault on classic CAN.
+    let long = |d: String| d.replacen("BO_ 7 Axis0_Set_Axis_State: 8", "BO_ 7 Axis0_Set_Axis_State: 12", 1);
+    let err = odrive_loaded(long, "fd = false", "fd = false").unwrap_err();
+    assert!(
+        err.to_string().contains(
+            "drive.commands.on_fault[0].message = \"Axis0_Set_Axis_State\" (12 bytes): longer than 8 bytes: needs bus.fd = true"
+        ),
+        "{err}"
+    );
+    // A raw frame too long for the bus.
+    let (code, err) = odrive_with(
+        "message = \"Axis0_Set_Axis_State\"\nAxis_Requested_State = 1\n[[drive.commands.at_stop]]",
+        "id = 0x300\ndata = [1, 2, 3, 4, 5, 6, 7, 8, 9, 10, 11, 12]\n[[drive.commands.at_stop]]",
+    );
+    assert_eq!(code, 1, "{err}");
+    assert!(
+        err.contains("drive.commands.on_fault[0].data = 12 bytes: longer than 8 bytes: needs bus.fd = true"),
+        "{err}"
+    );
+    // A watched signal past its message: the DBC is refused, as cantools
+    // refuses it.
+    let short = |d: String| {
+        d.replacen("BO_ 1 Axis0_Heartbeat: 8", "BO_ 1 Axis0_Heartbeat: 4", 1)
+    };
+    let err = odrive_loaded(short, "fd = false", "fd = false").unwrap_err();
+    assert!(
+        err.to_string()
+            .contains("The signal Axis_State does not fit in message Axis0_Heartbeat"),
+        "{err}"
+    );
+    // A SYNC id wider than 11 bits.
+    refused(
+        "sync_id = 0x080",
+        "sync_id = 0x900",
+        "frames.sync_id = 0x900: does not fit its width",
+    );
 }

@@ -870,7 +870,23 @@ const RECEIVE_BUFFER_MIN: u64 = 4096;
 const RECEIVE_BUFFER_MAX: u64 = 1 << 30;
 
 /// Valid CAN FD payload lengths.
-const FD_LENGTHS: [u8; 15] = [0, 1, 2, 3, 4, 5, 6, 7, 8, 12, 16, 20, 24, 32, 48];
+const FD_LENGTHS: [u8; 16] = [0, 1, 2, 3, 4, 5, 6, 7, 8, 12, 16, 20, 24, 32, 48, 64];
+
+/// Whether a data frame of `len` bytes can be sent on the bus (`bus.fd`),
+/// else the rule it breaks: for every frame tbac sends or watches, the
+/// layout's and the devices' alike.
+pub(super) fn payload_length(fd: bool, len: usize) -> Result<(), &'static str> {
+    let ok = if fd {
+        FD_LENGTHS.iter().any(|&l| usize::from(l) == len)
+    } else {
+        len <= 8
+    };
+    match (ok, fd) {
+        (true, _) => Ok(()),
+        (false, true) => Err("not a CAN FD payload length (0-8, 12, 16, 20, 24, 32, 48, 64)"),
+        (false, false) => Err("longer than 8 bytes: needs bus.fd = true"),
+    }
+}
 
 impl RawDaemon {
     /// Parses a configuration document. A missing table is a matter of
@@ -1186,21 +1202,8 @@ impl RawDaemon {
         }
         for j in &joints {
             for (name, msg, _) in j.messages() {
-                let key = format!("frames.{name}");
-                if b.fd {
-                    p.check(
-                        FD_LENGTHS.contains(&msg.len) || msg.len == 64,
-                        &key,
-                        msg.len,
-                        "not a CAN FD payload length (0-8, 12, 16, 20, 24, 32, 48, 64)",
-                    );
-                } else {
-                    p.check(
-                        msg.len <= 8,
-                        &key,
-                        msg.len,
-                        "longer than 8 bytes: needs bus.fd = true",
-                    );
+                if let Err(rule) = payload_length(b.fd, usize::from(msg.len)) {
+                    p.check(false, &format!("frames.{name}"), msg.len, rule);
                 }
             }
         }
@@ -1941,6 +1944,14 @@ fn frames(
     warnings: &mut Vec<String>,
 ) -> Option<(Layouts, Vec<String>, Framing)> {
     let sync = f.sync_id.map(FrameId::standard);
+    if let Some(id) = sync {
+        p.check(
+            id.is_valid(),
+            &format!("{prefix}frames.sync_id"),
+            format!("{:#x}", id.id),
+            "does not fit its width (11 bits: SYNC is a standard frame)",
+        );
+    }
     p.check(
         shared.reset_by_frame || f.reset.is_none(),
         &format!("{prefix}frames.reset"),

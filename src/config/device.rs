@@ -419,6 +419,24 @@ fn dbc_message(cx: &Context<'_>, key: &str, name: &str, p: &mut Problems) -> Opt
     match dbc::message(cx.dbc, name) {
         Ok(mut m) => {
             cx.framing.apply(&mut m.msg);
+            // Sent or watched on this bus: its id and length must be
+            // possible there, as the layout's are (a frame the kernel
+            // refuses to send would fault every joint).
+            let k = format!("{key}.message");
+            p.check(
+                m.msg.id.is_valid(),
+                &k,
+                format!("{name:?} ({:#x})", m.msg.id.id),
+                "its identifier (with frames.id_offset) does not fit its width (11 or 29 bits)",
+            );
+            if let Err(rule) = super::daemon::payload_length(cx.fd, usize::from(m.msg.len)) {
+                p.check(
+                    false,
+                    &k,
+                    format!("{name:?} ({} bytes)", m.msg.len),
+                    rule,
+                );
+            }
             Some(m)
         }
         Err(e) => {
@@ -581,21 +599,14 @@ fn command(cx: &Context<'_>, key: &str, c: &RawCommand, p: &mut Problems) -> Opt
                     "only for a remote frame: a data frame's length is its data's",
                 );
                 let data = c.data.clone().unwrap_or_default();
-                let ok = if cx.fd {
-                    data.len() <= 8 || [12, 16, 20, 24, 32, 48, 64].contains(&data.len())
-                } else {
-                    data.len() <= 8
-                };
-                p.check(
-                    ok,
-                    &format!("{key}.data"),
-                    format!("{} bytes", data.len()),
-                    if cx.fd {
-                        "not a CAN FD payload length (0-8, 12, 16, 20, 24, 32, 48, 64)"
-                    } else {
-                        "at most 8 bytes on classic CAN"
-                    },
-                );
+                if let Err(rule) = super::daemon::payload_length(cx.fd, data.len()) {
+                    p.check(
+                        false,
+                        &format!("{key}.data"),
+                        format!("{} bytes", data.len()),
+                        rule,
+                    );
+                }
                 Frame::new(id, &data)
             }?;
             (p.0.len() == before).then(|| Command {

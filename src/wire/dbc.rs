@@ -155,6 +155,15 @@ pub enum DbcError {
         /// Signal.
         signal: String,
     },
+    /// A signal reaching beyond its message's length. Worded as cantools
+    /// words it.
+    #[error("The signal {signal} does not fit in message {message}")]
+    DoesNotFit {
+        /// Message.
+        message: String,
+        /// Signal.
+        signal: String,
+    },
     /// Two signals of one message share a name.
     #[error("signal name {signal:?} is used twice in message {message:?}: rename one")]
     DuplicateSignal {
@@ -416,7 +425,7 @@ fn check_ids(text: &str) -> Result<(), DbcError> {
 }
 
 /// Message names are distinct in the file, and signal names in each
-/// message.
+/// message; every signal fits its message.
 fn check_names(dbc: &Dbc) -> Result<(), DbcError> {
     let mut seen = std::collections::BTreeMap::new();
     for m in &dbc.messages {
@@ -431,6 +440,15 @@ fn check_names(dbc: &Dbc) -> Result<(), DbcError> {
         for s in &m.signals {
             if !signals.insert(s.name.as_str()) {
                 return Err(DbcError::DuplicateSignal {
+                    message: m.name.clone(),
+                    signal: s.name.clone(),
+                });
+            }
+            // A signal past the payload could never be read (a watched
+            // fault bit that never fires).
+            let len = usize::try_from(m.size).unwrap_or(usize::MAX);
+            if !convert(dbc, m.id, s).fits(len) {
+                return Err(DbcError::DoesNotFit {
                     message: m.name.clone(),
                     signal: s.name.clone(),
                 });
@@ -689,5 +707,19 @@ mod tests {
         // The multiplexer and the plain signals every page carries are
         // taken.
         assert!(m.signal("Page").is_ok() && m.signal("Counter").is_ok());
+    }
+
+    #[test]
+    fn a_signal_beyond_its_message_is_refused_as_cantools_does() {
+        // Issue 21.8: a watched `Fault 32|8` in a 4-byte message never fires.
+        let text = file("BO_ 771 Hb3: 4 A\n SG_ Fault : 32|8@1+ (1,0) [0|0] \"\" A\n");
+        assert_eq!(
+            check(&text).unwrap_err().to_string(),
+            "The signal Fault does not fit in message Hb3"
+        );
+        let motorola = file("BO_ 771 Hb3: 4 A\n SG_ Fault : 39|8@0+ (1,0) [0|0] \"\" A\n");
+        assert!(check(&motorola).is_err());
+        let fits = file("BO_ 771 Hb3: 4 A\n SG_ Fault : 24|8@1+ (1,0) [0|0] \"\" A\n");
+        assert!(check(&fits).is_ok());
     }
 }
