@@ -2,6 +2,12 @@
 //! and upload, segmented upload (a value longer than 4 bytes, such as a
 //! device name), abort codes in words, and [`SdoClient`], one transfer at
 //! a time with a timeout and retries, told the time by its caller.
+//!
+//! Every transfer ends, whatever the server sends: a segmented upload is
+//! bounded in bytes ([`SEGMENTED_MAX`]) and segments ([`SEGMENTS_MAX`];
+//! a segment before the last carries data), must bring the size it
+//! indicated, and the whole transfer, retries included, ends within
+//! [`SdoClient::transfer_limit`].
 
 use super::{CanOpenError, NodeId};
 use crate::wire::Frame;
@@ -235,6 +241,12 @@ impl AbortCode {
     pub const TOGGLE: AbortCode = AbortCode(0x0503_0000);
     /// The client's own: a value too long for the client.
     pub const OUT_OF_MEMORY: AbortCode = AbortCode(0x0504_0005);
+    /// The client's own: a segmented upload brought more bytes than its
+    /// indicated size.
+    pub const LENGTH_HIGH: AbortCode = AbortCode(0x0607_0012);
+    /// The client's own: a segmented upload ended short of its indicated
+    /// size.
+    pub const LENGTH_LOW: AbortCode = AbortCode(0x0607_0013);
 
     /// CiA 301's words for the code.
     pub fn meaning(self) -> &'static str {
@@ -306,6 +318,16 @@ pub enum SdoError {
         /// The wait for each.
         timeout: Duration,
     },
+    /// The whole transfer, retries and segments included, took longer
+    /// than its bound: a server that keeps answering without ever
+    /// finishing (empty segments, say) is not waited on for ever.
+    #[error("SDO {address}: not done within {limit:?} (the transfer's bound)")]
+    TooLong {
+        /// The entry.
+        address: Address,
+        /// The bound.
+        limit: Duration,
+    },
 }
 
 /// How a transfer ended well.
@@ -320,14 +342,39 @@ pub enum Done {
 /// Largest value a segmented upload may bring: the client refuses more.
 pub const SEGMENTED_MAX: usize = 1024;
 
+/// Most segments one upload may take: [`SEGMENTED_MAX`] bytes in full
+/// 7-byte segments. Every segment but the last must carry data, so a
+/// server that sends empty ones is refused at the first.
+pub const SEGMENTS_MAX: usize = SEGMENTED_MAX.div_ceil(7);
+
+/// A whole transfer's bound, in reply timeouts per try: retries and
+/// segments included, it ends within `(retries + 1) × TRANSFER_TIMEOUTS
+/// × timeout`, whatever the server sends.
+pub const TRANSFER_TIMEOUTS: u32 = 4;
+
 #[derive(Clone, Debug)]
 struct Active {
     request: Request,
+    /// When the transfer began, for its whole bound.
+    began: Duration,
     /// When the last frame went out.
     sent_at: Duration,
     tries: u8,
-    /// A segmented upload under way: the toggle expected next, the bytes.
-    segments: Option<(bool, Vec<u8>)>,
+    /// A segmented upload under way.
+    segments: Option<Segments>,
+}
+
+/// A segmented upload's progress.
+#[derive(Clone, Debug)]
+struct Segments {
+    /// The toggle expected next.
+    toggle: bool,
+    /// The bytes so far.
+    bytes: Vec<u8>,
+    /// Segments so far.
+    count: usize,
+    /// The size the server indicated, if it did.
+    size: Option<u32>,
 }
 
 /// An SDO client for one server: one transfer at a time, each frame's
@@ -363,10 +410,17 @@ impl SdoClient {
         self.transmit = Some(request.frame(self.node));
         self.active = Some(Active {
             request,
+            began: now,
             sent_at: now,
             tries: 1,
             segments: None,
         });
+    }
+
+    /// The bound on one whole transfer ([`TRANSFER_TIMEOUTS`]).
+    pub fn transfer_limit(&self) -> Duration {
+        self.timeout
+            .saturating_mul(TRANSFER_TIMEOUTS.saturating_mul(u32::from(self.retries) + 1))
     }
 
     /// The frame to send now, if any.
@@ -374,9 +428,12 @@ impl SdoClient {
         self.transmit.take()
     }
 
-    /// When the reply awaited is overdue.
+    /// When the reply awaited is overdue, or the whole transfer is.
     pub fn deadline(&self) -> Option<Duration> {
-        self.active.as_ref().map(|a| a.sent_at + self.timeout)
+        self.active.as_ref().map(|a| {
+            (a.sent_at.saturating_add(self.timeout))
+                .min(a.began.saturating_add(self.transfer_limit()))
+        })
     }
 
     /// Whether a transfer is under way.
@@ -390,8 +447,12 @@ impl SdoClient {
         if frame.id != self.node.sdo_reply() {
             return None;
         }
+        let limit = self.transfer_limit();
         let active = self.active.as_mut()?;
         let address = active.request.address();
+        if now >= active.began.saturating_add(limit) {
+            return self.handle_timeout(now);
+        }
         let reply = match Reply::decode(frame) {
             Ok(r) => r,
             Err(_) => return Some(self.fail(address, AbortCode::COMMAND)),
@@ -408,7 +469,12 @@ impl SdoClient {
                 if size.is_some_and(|s| s as usize > SEGMENTED_MAX) {
                     return Some(self.fail(address, AbortCode::OUT_OF_MEMORY));
                 }
-                active.segments = Some((false, Vec::new()));
+                active.segments = Some(Segments {
+                    toggle: false,
+                    bytes: Vec::new(),
+                    count: 0,
+                    size,
+                });
                 active.sent_at = now;
                 self.transmit = Some(segment_request(self.node, false));
                 return None;
@@ -421,22 +487,39 @@ impl SdoClient {
                     len,
                     last,
                 },
-                Some((expected, bytes)),
+                Some(seg),
             ) => {
-                if toggle != *expected {
+                if toggle != seg.toggle {
                     return Some(self.fail(address, AbortCode::TOGGLE));
                 }
-                bytes.extend_from_slice(&data[..usize::from(len)]);
-                if bytes.len() > SEGMENTED_MAX {
+                seg.bytes.extend_from_slice(&data[..usize::from(len)]);
+                seg.count = seg.count.saturating_add(1);
+                if seg.bytes.len() > SEGMENTED_MAX || seg.count > SEGMENTS_MAX {
                     return Some(self.fail(address, AbortCode::OUT_OF_MEMORY));
                 }
                 if !last {
-                    *expected = !toggle;
+                    // A segment that is not the last carries data, or the
+                    // upload would never end.
+                    if len == 0 {
+                        return Some(self.fail(address, AbortCode::COMMAND));
+                    }
+                    seg.toggle = !toggle;
                     active.sent_at = now;
                     self.transmit = Some(segment_request(self.node, !toggle));
                     return None;
                 }
-                Ok(Done::Read(address, std::mem::take(bytes)))
+                // The size the server indicated is the size it sends.
+                let got = seg.bytes.len();
+                match seg.size.map(|s| usize::try_from(s).unwrap_or(usize::MAX)) {
+                    Some(want) if got < want => {
+                        return Some(self.fail(address, AbortCode::LENGTH_LOW));
+                    }
+                    Some(want) if got > want => {
+                        return Some(self.fail(address, AbortCode::LENGTH_HIGH));
+                    }
+                    _ => {}
+                }
+                Ok(Done::Read(address, std::mem::take(&mut seg.bytes)))
             }
             // A reply for another entry or step (a late answer to a
             // retried request): not this transfer's.
@@ -447,15 +530,23 @@ impl SdoClient {
         Some(ended)
     }
 
-    /// At or after the deadline: the request again, or the timeout.
+    /// At or after the deadline: the request again, or the timeout (the
+    /// reply's, or the whole transfer's).
     pub fn handle_timeout(&mut self, now: Duration) -> Option<Result<Done, SdoError>> {
         let deadline = self.deadline()?;
         if now < deadline {
             return None;
         }
+        let limit = self.transfer_limit();
         let active = self.active.as_mut()?;
+        if now >= active.began.saturating_add(limit) {
+            let address = active.request.address();
+            self.active = None;
+            self.transmit = Some(abort_frame(self.node, address, AbortCode::TIMEOUT));
+            return Some(Err(SdoError::TooLong { address, limit }));
+        }
         if active.tries <= self.retries {
-            active.tries += 1;
+            active.tries = active.tries.saturating_add(1);
             active.sent_at = now;
             active.segments = None;
             self.transmit = Some(active.request.frame(self.node));
@@ -672,5 +763,136 @@ mod tests {
         assert_eq!(Value::u16(0xFFFE).signed(), -2);
         assert_eq!(Value::u32(0xFFFF_FFFF).signed(), -1);
         assert_eq!(Value::u8(200).signed(), -56);
+    }
+
+    /// A client at the start of a segmented upload of `a` whose server
+    /// indicates `size` (none if `None`).
+    fn segmented(a: Address, size: Option<u32>, retries: u8) -> SdoClient {
+        let mut c = SdoClient::new(node(), 10 * MS, retries);
+        c.begin(Request::Upload(a), Duration::ZERO);
+        let _ = c.poll_transmit();
+        let (command, [s0, s1, s2, s3]) = match size {
+            Some(n) => (0x41, n.to_le_bytes()),
+            None => (0x40, [0; 4]),
+        };
+        let [lo, hi] = a.index.to_le_bytes();
+        assert_eq!(
+            c.handle(&reply([command, lo, hi, a.sub, s0, s1, s2, s3]), MS),
+            None
+        );
+        assert_eq!(c.poll_transmit().map(|f| f.payload()[0]), Some(0x60));
+        c
+    }
+
+    #[test]
+    fn empty_segments_end_the_upload_with_an_abort() {
+        // Issue 21.5: n = 7, c = 0 carries nothing; before, each restarted
+        // the reply timer and the upload never ended.
+        let a = Address::new(0x1008, 0);
+        let mut c = segmented(a, None, 0);
+        assert_eq!(
+            c.handle(&reply([0x0E, 0, 0, 0, 0, 0, 0, 0]), 2 * MS),
+            Some(Err(SdoError::Abort {
+                address: a,
+                code: AbortCode::COMMAND
+            }))
+        );
+        assert_eq!(c.poll_transmit().map(|f| f.payload()[0]), Some(0x80));
+        assert!(!c.busy());
+    }
+
+    #[test]
+    fn a_segmented_upload_ends_within_its_segments_and_its_time() {
+        let a = Address::new(0x1008, 0);
+        // One byte a segment: refused past SEGMENTS_MAX segments, before
+        // SEGMENTED_MAX bytes.
+        let mut c = segmented(a, None, 0);
+        let mut toggle = false;
+        let mut end = None;
+        for k in 0..SEGMENTED_MAX {
+            let command = (u8::from(toggle) << 4) | (6 << 1);
+            // Answered at once: the transfer's time bound is not reached.
+            let now = MS + Duration::from_micros(10 * k as u64);
+            if let Some(done) = c.handle(&reply([command, b'x', 0, 0, 0, 0, 0, 0]), now) {
+                end = Some((k, done));
+                break;
+            }
+            toggle = !toggle;
+        }
+        assert_eq!(
+            end,
+            Some((
+                SEGMENTS_MAX,
+                Err(SdoError::Abort {
+                    address: a,
+                    code: AbortCode::OUT_OF_MEMORY
+                })
+            ))
+        );
+        // Full segments, each answered just inside the reply timeout: the
+        // whole transfer's bound (4 timeouts for one try) ends it, at
+        // virtual time.
+        let mut c = segmented(a, None, 0);
+        assert_eq!(c.transfer_limit(), 40 * MS);
+        let mut toggle = false;
+        let mut now = MS;
+        let mut end = None;
+        for _ in 0..SEGMENTS_MAX {
+            now += 9 * MS;
+            assert!(c.deadline().is_some_and(|d| d <= 40 * MS));
+            if c.deadline().is_some_and(|d| now >= d) {
+                end = c.handle_timeout(now);
+                break;
+            }
+            let command = u8::from(toggle) << 4;
+            if let Some(done) = c.handle(&reply([command, 1, 2, 3, 4, 5, 6, 7]), now) {
+                end = Some(done);
+                break;
+            }
+            toggle = !toggle;
+        }
+        assert_eq!(
+            end,
+            Some(Err(SdoError::TooLong {
+                address: a,
+                limit: 40 * MS
+            }))
+        );
+        assert!(now <= 46 * MS, "ended at {now:?}");
+        assert_eq!(c.poll_transmit().map(|f| f.payload()[0]), Some(0x80));
+        // Retries do not extend it past (retries + 1) × 4 timeouts.
+        let c = segmented(a, None, 2);
+        assert_eq!(c.transfer_limit(), 120 * MS);
+    }
+
+    #[test]
+    fn a_segmented_upload_must_bring_its_indicated_size() {
+        let a = Address::new(0x1008, 0);
+        // 10 indicated, 3 sent (last segment, n = 4).
+        let mut c = segmented(a, Some(10), 0);
+        assert_eq!(
+            c.handle(&reply([0x09, b'a', b'b', b'c', 0, 0, 0, 0]), 2 * MS),
+            Some(Err(SdoError::Abort {
+                address: a,
+                code: AbortCode::LENGTH_LOW
+            }))
+        );
+        // 2 indicated, 3 sent.
+        let mut c = segmented(a, Some(2), 0);
+        assert_eq!(
+            c.handle(&reply([0x09, b'a', b'b', b'c', 0, 0, 0, 0]), 2 * MS),
+            Some(Err(SdoError::Abort {
+                address: a,
+                code: AbortCode::LENGTH_HIGH
+            }))
+        );
+        // 3 indicated, 3 sent; or none indicated.
+        for size in [Some(3), None] {
+            let mut c = segmented(a, size, 0);
+            assert_eq!(
+                c.handle(&reply([0x09, b'a', b'b', b'c', 0, 0, 0, 0]), 2 * MS),
+                Some(Ok(Done::Read(a, b"abc".to_vec())))
+            );
+        }
     }
 }
