@@ -100,6 +100,16 @@ enum Step {
     Read(&'static str, Address, Check),
 }
 
+impl Step {
+    /// The step in words.
+    fn what(&self) -> &'static str {
+        match self {
+            Step::Nmt(_) => "an NMT command",
+            Step::Write(what, ..) | Step::Read(what, ..) => what,
+        }
+    }
+}
+
 /// How often a value awaited is read again.
 pub const POLL: Duration = Duration::from_millis(10);
 
@@ -125,6 +135,16 @@ pub enum StartupError {
         node: NodeId,
         /// How long it was awaited.
         waited: Duration,
+    },
+    /// The drive booted again while it was being configured: a reset
+    /// undoes the mapping and the settings written so far, so the NMT
+    /// start is not sent to it.
+    #[error("{node}: booted again (a boot-up message) during its configuration, at {what}: it reset what was written; the start is refused")]
+    Rebooted {
+        /// The drive.
+        node: NodeId,
+        /// The step under way, in words.
+        what: &'static str,
     },
     /// An SDO transfer failed.
     #[error("{node}: {what}: {source}")]
@@ -247,6 +267,15 @@ impl Startup {
                     }
                     self.next(0, now);
                 }
+            }
+            Phase::Step(k) | Phase::Again(k, _)
+                if frame.id == self.setup.node.heartbeat()
+                    && heartbeat(frame) == Ok(NmtState::BootUp) =>
+            {
+                self.fail(StartupError::Rebooted {
+                    node: self.setup.node,
+                    what: self.steps.get(k).map_or("the last step", Step::what),
+                });
             }
             Phase::Step(k) => {
                 if let Some(done) = self.sdo.handle(frame, now) {
@@ -772,5 +801,48 @@ pub(crate) mod tests {
             s.poll_transmit().unwrap().payload()[..4],
             [0x40, 0x00, 0x10, 0x00]
         );
+    }
+
+    #[test]
+    fn a_boot_up_during_the_configuration_refuses_the_start() {
+        // Issue 21 (smaller): a drive that resets in the middle of its
+        // configuration has lost its mapping; it must not be started.
+        let mut server = Server::new();
+        let mut s = startup(setup());
+        let node = setup().node;
+        let mut now = Duration::ZERO;
+        for exchange in 0..1000 {
+            if s.outcome().is_some() {
+                break;
+            }
+            let mut replies = Vec::new();
+            while let Some(f) = s.poll_transmit() {
+                replies.extend(server.answer(&f));
+            }
+            now += MS;
+            if replies.is_empty() {
+                now = now.max(s.deadline().unwrap_or(now));
+                s.handle_timeout(now);
+            }
+            for r in replies {
+                s.handle(&r, now);
+            }
+            if exchange == 8 {
+                s.handle(&Frame::new(node.heartbeat(), &[0]).unwrap(), now);
+            }
+        }
+        let outcome = s.outcome().cloned();
+        let Some(Err(e @ StartupError::Rebooted { .. })) = outcome else {
+            panic!("{outcome:?}");
+        };
+        assert!(
+            e.to_string()
+                .starts_with("node 5: booted again (a boot-up message) during its configuration, at "),
+            "{e}"
+        );
+        while let Some(f) = s.poll_transmit() {
+            let _ = server.answer(&f);
+        }
+        assert_eq!(server.nmt, [[0x82, 5]], "never started");
     }
 }
