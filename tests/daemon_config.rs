@@ -1253,3 +1253,37 @@ fn device_frames_and_sync_id_are_validated_like_the_layouts() {
         "frames.sync_id = 0x900: does not fit its width",
     );
 }
+
+#[test]
+fn crc_signals_not_named_message_crc_warn() {
+    // Issue 21 (smaller): a vendor's `EncoderCRC` or `Checksum` leaves the
+    // message unprotected (only `<message>Crc` is sealed and checked).
+    let lookalikes = |d: String| {
+        d.replacen(
+            " SG_ Axis_Requested_State : 0|32@1+ (1,0) [0|4294967295] \"\" ODrive_Axis0\n",
+            " SG_ Axis_Requested_State : 0|32@1+ (1,0) [0|4294967295] \"\" ODrive_Axis0\n SG_ Axis_State_CRC : 56|8@1+ (1,0) [0|255] \"\" ODrive_Axis0\n",
+            1,
+        )
+        .replacen(
+            "BO_ 14 Axis0_Set_Input_Torque: 8 Master\n",
+            "BO_ 14 Axis0_Set_Input_Torque: 8 Master\n SG_ Checksum : 56|8@1+ (1,0) [0|255] \"\" ODrive_Axis0\n",
+            1,
+        )
+    };
+    let config = odrive_loaded(lookalikes, "fd = false", "fd = false").unwrap();
+    let warnings = config.warnings.join("\n");
+    for needle in [
+        "frames.torque: message \"Axis0_Set_Input_Torque\" has a signal \"Checksum\" that looks like a CRC, but only a signal named \"Axis0_Set_Input_TorqueCrc\" is sealed and checked",
+        "drive.commands.at_start[2]: message \"Axis0_Set_Axis_State\" has a signal \"Axis_State_CRC\" that looks like a CRC",
+        "drive.commands.on_fault[0]: message \"Axis0_Set_Axis_State\" has a signal \"Axis_State_CRC\"",
+    ] {
+        assert!(warnings.contains(needle), "{needle}: {warnings}");
+    }
+    // The shipped example has none.
+    let config = odrive_loaded(|d| d, "fd = false", "fd = false").unwrap();
+    assert!(
+        !config.warnings.iter().any(|w| w.contains("looks like a CRC")),
+        "{:?}",
+        config.warnings
+    );
+}

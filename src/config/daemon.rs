@@ -1578,6 +1578,12 @@ fn joint(
         };
         let d = device::device(&cx, "drive", &raw_drive.commands, &raw_drive.watch, p);
         let s = device::device(&cx, "sensor", &raw_sensor.commands, &raw_sensor.watch, p);
+        for (table, commands, watch) in [
+            ("drive", &raw_drive.commands, &raw_drive.watch),
+            ("sensor", &raw_sensor.commands, &raw_sensor.watch),
+        ] {
+            device::crc_warnings(&cx, table, commands, watch, warnings);
+        }
         Some((d?, s?))
     });
 
@@ -2018,6 +2024,13 @@ fn frames(
                 };
                 warnings.push(format!(
                     "{prefix}frames.{part}: message {message:?} has a signal {signal:?} that looks like a counter, but frames.{part}.counter does not name it: {cost}"
+                ));
+            }
+            for (part, message, signal) in dbc::unmapped_crcs(&texts, &names) {
+                warnings.push(device::crc_lookalike(
+                    &format!("{prefix}frames.{part}"),
+                    &message,
+                    &signal,
                 ));
             }
             match dbc::layouts(&texts, &names, sync) {

@@ -413,6 +413,53 @@ pub(super) fn device(
     (p.0.len() == before).then_some(device)
 }
 
+/// Warnings for the DBC messages a device's frames and watches name that
+/// carry a CRC-looking signal other than `<message>Crc`: those are neither
+/// sealed nor checked.
+pub(super) fn crc_warnings(
+    cx: &Context<'_>,
+    table: &str,
+    commands: &RawCommands,
+    watch: &[RawWatch],
+    warnings: &mut Vec<String>,
+) {
+    let c = commands;
+    let mut named: Vec<(String, &str)> = Vec::new();
+    for (list, raw) in [
+        ("at_start", &c.at_start),
+        ("each_cycle", &c.each_cycle),
+        ("at_stop", &c.at_stop),
+        ("on_fault", &c.on_fault),
+        ("tare", &c.tare),
+    ] {
+        for (i, r) in raw.iter().enumerate() {
+            let key = format!("{}{table}.commands.{list}[{i}]", cx.prefix);
+            if let Some(e) = r.expect.as_ref().and_then(|e| e.message.as_deref()) {
+                named.push((format!("{key}.expect"), e));
+            }
+            if let Some(m) = r.message.as_deref() {
+                named.push((key, m));
+            }
+        }
+    }
+    for (i, w) in watch.iter().enumerate() {
+        named.push((format!("{}{table}.watch[{i}]", cx.prefix), &w.message));
+    }
+    for (key, message) in named {
+        for signal in dbc::message_crc_lookalikes(cx.dbc, message) {
+            warnings.push(crc_lookalike(&key, message, &signal));
+        }
+    }
+}
+
+/// The warning for `signal`, CRC-looking in `message` (at `key`) but not
+/// its `<message>Crc`.
+pub(super) fn crc_lookalike(key: &str, message: &str, signal: &str) -> String {
+    format!(
+        "{key}: message {message:?} has a signal {signal:?} that looks like a CRC, but only a signal named \"{message}Crc\" is sealed and checked: the message is not end-to-end protected"
+    )
+}
+
 /// The DBC message `name` as the joint's bus carries it (`frames.id_offset`
 /// and `frames.crc8` applied).
 fn dbc_message(cx: &Context<'_>, key: &str, name: &str, p: &mut Problems) -> Option<DbcMessage> {

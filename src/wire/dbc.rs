@@ -302,34 +302,87 @@ pub fn layouts(
 /// the one `names` maps as its counter: `(part, message, signal)`. A
 /// counter left out turns the check of that input's sequence off.
 pub fn unmapped_counters(texts: &[String], names: &Names) -> Vec<(&'static str, String, String)> {
-    let Ok(dbcs) = parse(texts) else {
-        return Vec::new();
-    };
-    let parts: [(&'static str, Option<&[Option<String>]>); 4] = [
+    let parts = [
         ("encoder", Some(&names.encoder[..])),
         ("force", Some(&names.force[..])),
         ("force_b", names.force_b.as_ref().map(|n| &n[..])),
         ("torque", Some(&names.torque[..])),
     ];
-    parts
-        .into_iter()
-        .filter_map(|(part, list)| Some((part, list?)))
-        .flat_map(|(part, list)| {
-            let message = list.first().cloned().flatten().unwrap_or_default();
-            let mapped = list.last().cloned().flatten();
-            dbcs.iter()
-                .flat_map(|d| d.messages.iter())
-                .filter(|m| m.name == message)
-                .flat_map(|m| m.signals.iter())
-                .filter(|sig| {
-                    let n = sig.name.to_lowercase();
-                    (n.contains("counter") || n.contains("alive"))
-                        && mapped.as_deref() != Some(sig.name.as_str())
-                })
-                .map(|sig| (part, message.clone(), sig.name.clone()))
-                .collect::<Vec<_>>()
-        })
-        .collect()
+    lookalikes(
+        texts,
+        &parts,
+        |n| n.contains("counter") || n.contains("alive"),
+        |_, list| list.last().cloned().flatten(),
+    )
+}
+
+/// Whether a signal's name says it is a CRC or checksum (any case).
+fn looks_like_crc(name: &str) -> bool {
+    name.contains("crc") || name.contains("checksum")
+}
+
+/// The signals of each message in `names` that look like a CRC (the name
+/// has "crc" or "checksum" in it, any case) but are not named
+/// `<message>Crc`, the only name that makes tbac seal and check one:
+/// `(part, message, signal)`. Such a message is not end-to-end protected.
+pub fn unmapped_crcs(texts: &[String], names: &Names) -> Vec<(&'static str, String, String)> {
+    let parts = [
+        ("encoder", Some(&names.encoder[..])),
+        ("force", Some(&names.force[..])),
+        ("force_b", names.force_b.as_ref().map(|n| &n[..])),
+        ("torque", Some(&names.torque[..])),
+        ("status", Some(&names.status[..])),
+        ("telemetry", names.telemetry.as_ref().map(|n| &n[..])),
+        ("reset", names.reset.as_ref().map(|n| &n[..])),
+    ];
+    lookalikes(texts, &parts, looks_like_crc, |message, _| {
+        Some(format!("{message}Crc"))
+    })
+}
+
+/// The CRC look-alikes ([`unmapped_crcs`]) of the message `name`, for the
+/// device frames a configuration sends or watches.
+pub fn message_crc_lookalikes(texts: &[String], name: &str) -> Vec<String> {
+    let list = [Some(name.to_owned())];
+    lookalikes(texts, &[("", Some(&list[..]))], looks_like_crc, |m, _| {
+        Some(format!("{m}Crc"))
+    })
+    .into_iter()
+    .map(|(_, _, signal)| signal)
+    .collect()
+}
+
+/// The signals of the parts' messages (each list's first name) whose
+/// lower-case name `looks` like a role, other than the one `mapped` says
+/// has it.
+fn lookalikes(
+    texts: &[String],
+    parts: &[(&'static str, Option<&[Option<String>]>)],
+    looks: impl Fn(&str) -> bool,
+    mapped: impl Fn(&str, &[Option<String>]) -> Option<String>,
+) -> Vec<(&'static str, String, String)> {
+    let Ok(dbcs) = parse(texts) else {
+        return Vec::new();
+    };
+    let mut out = Vec::new();
+    for &(part, list) in parts {
+        let Some(list) = list else { continue };
+        let message = list.first().cloned().flatten().unwrap_or_default();
+        let mapped = mapped(&message, list);
+        // The first file that has the message, as find_message reads it.
+        let Some(m) = dbcs
+            .iter()
+            .find_map(|d| d.messages.iter().find(|m| m.name == message))
+        else {
+            continue;
+        };
+        for sig in &m.signals {
+            if looks(&sig.name.to_lowercase()) && mapped.as_deref() != Some(sig.name.as_str()) {
+                out.push((part, message.clone(), sig.name.clone()));
+            }
+        }
+    }
+    out
 }
 
 /// One message of a DBC with every signal it has, by name: for the
