@@ -164,6 +164,25 @@ pub enum DbcError {
         /// Signal.
         signal: String,
     },
+    /// A value table (`VAL_`) of a signal tbac writes that contradicts
+    /// what tbac writes: a reader of the bus would be told otherwise.
+    #[error(
+        "VAL_ of {message}.{signal} says {value} = {said:?}, but tbac means {meaning} by {value} ({codes})"
+    )]
+    ValueTable {
+        /// Message.
+        message: String,
+        /// Signal.
+        signal: String,
+        /// The raw value.
+        value: i64,
+        /// The table's description.
+        said: String,
+        /// What tbac means by it.
+        meaning: &'static str,
+        /// Every code of the signal, in words.
+        codes: &'static str,
+    },
     /// Two signals of one message share a name.
     #[error("signal name {signal:?} is used twice in message {message:?}: rename one")]
     DuplicateSignal {
@@ -285,6 +304,7 @@ pub fn layouts(
             Ok(ResetLayout { msg, counter: s[0] })
         })
         .transpose()?;
+    written_values(&dbcs, names)?;
     Ok(Layouts {
         encoder,
         force,
@@ -295,6 +315,68 @@ pub fn layouts(
         sync,
         max_delta_counter: super::MAX_DELTA_COUNTER,
     })
+}
+
+/// What tbac writes in a signal of its own messages that a DBC may
+/// describe with a value table: each code, a word its description must
+/// contain, and its meaning; and all of them in words.
+type Codes = (&'static [(i64, &'static str, &'static str)], &'static str);
+
+/// The status frame's state ([`super::DaemonState`]).
+const STATE_CODES: Codes = (
+    &[
+        (0, "start", "starting"),
+        (1, "run", "running"),
+        (2, "fault", "fault"),
+        (3, "stop", "stopped"),
+    ],
+    "0 starting, 1 running, 2 fault, 3 stopped",
+);
+
+/// The torque command's enable bit.
+const ENABLE_CODES: Codes = (
+    &[(0, "disable", "disabled"), (1, "enable", "enabled")],
+    "0 disabled, 1 enabled",
+);
+
+/// The value tables of the signals tbac writes agree with what it writes:
+/// a code's description names its meaning (`2 = "running"` for the fault
+/// state is refused), and no other value's names one of them.
+fn written_values(dbcs: &[Dbc], names: &Names) -> Result<(), DbcError> {
+    let roles = [
+        (&names.status[0], &names.status[1], STATE_CODES),
+        (&names.torque[0], &names.torque[2], ENABLE_CODES),
+    ];
+    for (message, signal, (codes, words)) in roles {
+        let (Some(message), Some(signal)) = (message, signal) else {
+            continue;
+        };
+        let table = dbcs.iter().find_map(|d| {
+            let m = d.messages.iter().find(|m| &m.name == message)?;
+            Some(d.value_descriptions_for_signal(m.id, signal))
+        });
+        for entry in table.flatten().unwrap_or_default() {
+            let said = entry.description.to_lowercase();
+            // "disabled" must not pass for "enable"'s code.
+            let names_it = |word: &str| said.contains(word) && !(word == "enable" && said.contains("disable"));
+            let own = codes.iter().find(|(c, _, _)| *c == entry.id);
+            let ok = match own {
+                Some((_, word, _)) => names_it(word),
+                None => !codes.iter().any(|(_, w, _)| names_it(w)),
+            };
+            if !ok {
+                return Err(DbcError::ValueTable {
+                    message: message.clone(),
+                    signal: signal.clone(),
+                    value: entry.id,
+                    said: entry.description.clone(),
+                    meaning: own.map_or("nothing (it never writes it)", |(_, _, m)| m),
+                    codes: words,
+                });
+            }
+        }
+    }
+    Ok(())
 }
 
 /// The signals of each message in `names` that look like a rolling
@@ -774,5 +856,35 @@ mod tests {
         assert!(check(&motorola).is_err());
         let fits = file("BO_ 771 Hb3: 4 A\n SG_ Fault : 24|8@1+ (1,0) [0|0] \"\" A\n");
         assert!(check(&fits).is_ok());
+    }
+
+    #[test]
+    fn value_tables_of_written_signals_must_agree_with_the_codes() {
+        // Issue 21.10: 2 = "running" would make a reader see the fault
+        // status 02 0F … as running.
+        let wrong = SHIPPED.replace("2 \"fault\"", "2 \"running\"");
+        assert_ne!(wrong, SHIPPED);
+        let e = layouts(&[wrong], &Names::default(), None).unwrap_err();
+        assert_eq!(
+            e.to_string(),
+            "VAL_ of Status.State says 2 = \"running\", but tbac means fault by 2 (0 starting, 1 running, 2 fault, 3 stopped)"
+        );
+        let extra = SHIPPED.replace("3 \"stopped\" ;", "3 \"stopped\" 4 \"running again\" ;");
+        assert_ne!(extra, SHIPPED);
+        assert!(matches!(
+            layouts(&[extra], &Names::default(), None),
+            Err(DbcError::ValueTable { value: 4, .. })
+        ));
+        // Other words for the same codes, and the enable bit's table.
+        let words = SHIPPED.replace(
+            "VAL_ 320 State 0 \"starting\" 1 \"running\" 2 \"fault\" 3 \"stopped\" ;",
+            "VAL_ 320 State 0 \"STARTING\" 1 \"Running\" 2 \"FAULTED\" 3 \"stopped\" 7 \"reserved\" ;\nVAL_ 304 Enable 0 \"disabled\" 1 \"enabled\" ;",
+        );
+        assert!(layouts(&[words.clone()], &Names::default(), None).is_ok());
+        let flipped = words.replace("0 \"disabled\" 1 \"enabled\"", "0 \"enabled\" 1 \"disabled\"");
+        assert!(matches!(
+            layouts(&[flipped], &Names::default(), None),
+            Err(DbcError::ValueTable { value: 0, .. })
+        ));
     }
 }
