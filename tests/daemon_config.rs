@@ -1287,3 +1287,41 @@ fn crc_signals_not_named_message_crc_warn() {
         config.warnings
     );
 }
+
+#[test]
+fn a_value_table_that_contradicts_a_watched_signals_bits_warns() {
+    // Issue 21.10, second half: ODrive's VAL_ calls 64 "MOTOR_FAILED";
+    // a fault mask of bit 0 alone lets it pass.
+    let config = odrive_loaded(
+        |d| d,
+        "Axis_Error = { fault = 0xFFFFFFFF }",
+        "Axis_Error = { fault = 0x1 }",
+    )
+    .unwrap();
+    let warnings = config.warnings.join("\n");
+    assert!(
+        warnings.contains(
+            "drive.watch[0].Axis_Error: the DBC's VAL_ calls Axis0_Heartbeat.Axis_Error = 64 \"MOTOR_FAILED\", but the configured bits let it pass (fault 0x1, required 0x0)"
+        ),
+        "{warnings}"
+    );
+    // `equal = 1` makes 0 "NONE" a fault.
+    let config = odrive_loaded(
+        |d| d,
+        "Axis_Error = { fault = 0xFFFFFFFF }",
+        "Axis_Error = { equal = 1 }",
+    )
+    .unwrap();
+    let warnings = config.warnings.join("\n");
+    assert!(
+        warnings.contains("Axis0_Heartbeat.Axis_Error = 0 \"NONE\", but the configured bits make it a fault (fault 0x0, required 0x0, equal 1)"),
+        "{warnings}"
+    );
+    // The shipped example agrees with its tables.
+    let config = odrive_loaded(|d| d, "fd = false", "fd = false").unwrap();
+    assert!(
+        !config.warnings.iter().any(|w| w.contains("VAL_")),
+        "{:?}",
+        config.warnings
+    );
+}

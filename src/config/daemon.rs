@@ -1566,6 +1566,32 @@ fn joint(
         "the force frames have no status signal",
         p,
     );
+    // The status signals' value tables against the bits configured for
+    // them (a CiA 402 statusword's bits are the standard's, not a DBC's).
+    if let Some((texts, _)) = &dbc_text {
+        let n = names(&j.frames, shared);
+        let stream = matches!(drive, Some(None));
+        let checked = [
+            ("drive", stream.then_some(&n.encoder[..]), 3, drive_status),
+            ("sensor", Some(&n.force[..]), 2, sensor_status),
+            ("sensor", n.force_b.as_ref().map(|b| &b[..]), 2, sensor_status),
+        ];
+        for (table, list, at, masks) in checked {
+            let (Some(list), Some(masks)) = (list, masks) else {
+                continue;
+            };
+            if let (Some(Some(message)), Some(Some(signal))) = (list.first(), list.get(at)) {
+                warnings.extend(device::value_contradictions(
+                    &format!("{prefix}{table}.status_fault"),
+                    texts,
+                    message,
+                    signal,
+                    masks,
+                    None,
+                ));
+            }
+        }
+    }
     let timer = matches!(shared.trigger, Some(Trigger::Timer { .. }));
     let devices = dbc_text.as_ref().and_then(|(text, framing)| {
         let cx = device::Context {
@@ -1582,7 +1608,7 @@ fn joint(
             ("drive", &raw_drive.commands, &raw_drive.watch),
             ("sensor", &raw_sensor.commands, &raw_sensor.watch),
         ] {
-            device::crc_warnings(&cx, table, commands, watch, warnings);
+            device::warnings(&cx, table, commands, watch, warnings);
         }
         Some((d?, s?))
     });

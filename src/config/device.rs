@@ -413,10 +413,11 @@ pub(super) fn device(
     (p.0.len() == before).then_some(device)
 }
 
-/// Warnings for the DBC messages a device's frames and watches name that
-/// carry a CRC-looking signal other than `<message>Crc`: those are neither
-/// sealed nor checked.
-pub(super) fn crc_warnings(
+/// Warnings for a device's frames and watches: DBC messages that carry a
+/// CRC-looking signal other than `<message>Crc` (neither sealed nor
+/// checked), and watched signals whose value table contradicts their
+/// bits ([`value_contradictions`]).
+pub(super) fn warnings(
     cx: &Context<'_>,
     table: &str,
     commands: &RawCommands,
@@ -443,13 +444,71 @@ pub(super) fn crc_warnings(
         }
     }
     for (i, w) in watch.iter().enumerate() {
-        named.push((format!("{}{table}.watch[{i}]", cx.prefix), &w.message));
+        let key = format!("{}{table}.watch[{i}]", cx.prefix);
+        for (name, bits) in &w.signals {
+            let masks = StatusMasks {
+                fault: bits.fault.unwrap_or(0),
+                warning: bits.warning.unwrap_or(0),
+                required: bits.required.unwrap_or(0),
+            };
+            warnings.extend(value_contradictions(
+                &format!("{key}.{name}"),
+                cx.dbc,
+                &w.message,
+                name,
+                masks,
+                bits.equal,
+            ));
+        }
+        named.push((key, &w.message));
     }
     for (key, message) in named {
         for signal in dbc::message_crc_lookalikes(cx.dbc, message) {
             warnings.push(crc_lookalike(&key, message, &signal));
         }
     }
+}
+
+/// Warnings where the DBC's value table of `signal` (in `message`)
+/// contradicts the bits configured for it at `key`: a value the table
+/// calls a fault or error that the bits let pass, or one it calls healthy
+/// ("ok", "none", "no fault", …) that they make a fault. Words are only
+/// words: a warning, not a refusal.
+pub(super) fn value_contradictions(
+    key: &str,
+    texts: &[String],
+    message: &str,
+    signal: &str,
+    masks: StatusMasks,
+    equal: Option<u64>,
+) -> Vec<String> {
+    let mut out = Vec::new();
+    for (value, said) in dbc::value_table(texts, message, signal) {
+        let Ok(v) = u64::try_from(value) else {
+            continue;
+        };
+        let words = said.to_lowercase().replace(['_', '-'], " ");
+        let healthy = ["ok", "none", "normal", "no fault", "no error"].contains(&words.trim())
+            || words.starts_with("no ");
+        let faulty =
+            !healthy && ["fault", "error", "fail"].iter().any(|w| words.contains(w));
+        let passes = v & masks.fault == 0
+            && v & masks.required == masks.required
+            && equal.is_none_or(|e| e == v);
+        let how = if faulty && passes {
+            "the configured bits let it pass"
+        } else if healthy && !passes {
+            "the configured bits make it a fault"
+        } else {
+            continue;
+        };
+        let equal = equal.map_or(String::new(), |e| format!(", equal {e}"));
+        out.push(format!(
+            "{key}: the DBC's VAL_ calls {message}.{signal} = {v} {said:?}, but {how} (fault {:#x}, required {:#x}{equal})",
+            masks.fault, masks.required
+        ));
+    }
+    out
 }
 
 /// The warning for `signal`, CRC-looking in `message` (at `key`) but not

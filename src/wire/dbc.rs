@@ -422,6 +422,25 @@ pub fn unmapped_crcs(texts: &[String], names: &Names) -> Vec<(&'static str, Stri
     })
 }
 
+/// The value table (`VAL_`) of `signal` in message `message` (of the
+/// first file that has the message): raw value and description; empty if
+/// it has none.
+pub fn value_table(texts: &[String], message: &str, signal: &str) -> Vec<(i64, String)> {
+    let Ok(dbcs) = parse(texts) else {
+        return Vec::new();
+    };
+    dbcs.iter()
+        .find_map(|d| {
+            let m = d.messages.iter().find(|m| m.name == message)?;
+            Some(d.value_descriptions_for_signal(m.id, signal))
+        })
+        .flatten()
+        .unwrap_or_default()
+        .iter()
+        .map(|v| (v.id, v.description.clone()))
+        .collect()
+}
+
 /// The CRC look-alikes ([`unmapped_crcs`]) of the message `name`, for the
 /// device frames a configuration sends or watches.
 pub fn message_crc_lookalikes(texts: &[String], name: &str) -> Vec<String> {
