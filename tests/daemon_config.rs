@@ -560,7 +560,9 @@ fn signals_must_fit_and_not_overlap() {
     assert_eq!(code, 1, "{err}");
     // Refused with the file, as cantools refuses it.
     assert!(
-        err.contains("frames.dbc = \"drive.dbc\": The signal ForceCounter does not fit in message Force"),
+        err.contains(
+            "frames.dbc = \"drive.dbc\": The signal ForceCounter does not fit in message Force"
+        ),
         "{err}"
     );
 }
@@ -1217,7 +1219,13 @@ fn crc8_h2f_seals_commands_and_checks_watched_messages_too() {
 #[test]
 fn device_frames_and_sync_id_are_validated_like_the_layouts() {
     // Issue 21.8. A 12-byte DBC message sent on_fault on classic CAN.
-    let long = |d: String| d.replacen("BO_ 7 Axis0_Set_Axis_State: 8", "BO_ 7 Axis0_Set_Axis_State: 12", 1);
+    let long = |d: String| {
+        d.replacen(
+            "BO_ 7 Axis0_Set_Axis_State: 8",
+            "BO_ 7 Axis0_Set_Axis_State: 12",
+            1,
+        )
+    };
     let err = odrive_loaded(long, "fd = false", "fd = false").unwrap_err();
     assert!(
         err.to_string().contains(
@@ -1232,14 +1240,14 @@ fn device_frames_and_sync_id_are_validated_like_the_layouts() {
     );
     assert_eq!(code, 1, "{err}");
     assert!(
-        err.contains("drive.commands.on_fault[0].data = 12 bytes: longer than 8 bytes: needs bus.fd = true"),
+        err.contains(
+            "drive.commands.on_fault[0].data = 12 bytes: longer than 8 bytes: needs bus.fd = true"
+        ),
         "{err}"
     );
     // A watched signal past its message: the DBC is refused, as cantools
     // refuses it.
-    let short = |d: String| {
-        d.replacen("BO_ 1 Axis0_Heartbeat: 8", "BO_ 1 Axis0_Heartbeat: 4", 1)
-    };
+    let short = |d: String| d.replacen("BO_ 1 Axis0_Heartbeat: 8", "BO_ 1 Axis0_Heartbeat: 4", 1);
     let err = odrive_loaded(short, "fd = false", "fd = false").unwrap_err();
     assert!(
         err.to_string()
@@ -1282,7 +1290,10 @@ fn crc_signals_not_named_message_crc_warn() {
     // The shipped example has none.
     let config = odrive_loaded(|d| d, "fd = false", "fd = false").unwrap();
     assert!(
-        !config.warnings.iter().any(|w| w.contains("looks like a CRC")),
+        !config
+            .warnings
+            .iter()
+            .any(|w| w.contains("looks like a CRC")),
         "{:?}",
         config.warnings
     );

@@ -139,7 +139,9 @@ pub enum StartupError {
     /// The drive booted again while it was being configured: a reset
     /// undoes the mapping and the settings written so far, so the NMT
     /// start is not sent to it.
-    #[error("{node}: booted again (a boot-up message) during its configuration, at {what}: it reset what was written; the start is refused")]
+    #[error(
+        "{node}: booted again (a boot-up message) during its configuration, at {what}: it reset what was written; the start is refused"
+    )]
     Rebooted {
         /// The drive.
         node: NodeId,
@@ -836,8 +838,9 @@ pub(crate) mod tests {
             panic!("{outcome:?}");
         };
         assert!(
-            e.to_string()
-                .starts_with("node 5: booted again (a boot-up message) during its configuration, at "),
+            e.to_string().starts_with(
+                "node 5: booted again (a boot-up message) during its configuration, at "
+            ),
             "{e}"
         );
         while let Some(f) = s.poll_transmit() {

@@ -1574,7 +1574,12 @@ fn joint(
         let checked = [
             ("drive", stream.then_some(&n.encoder[..]), 3, drive_status),
             ("sensor", Some(&n.force[..]), 2, sensor_status),
-            ("sensor", n.force_b.as_ref().map(|b| &b[..]), 2, sensor_status),
+            (
+                "sensor",
+                n.force_b.as_ref().map(|b| &b[..]),
+                2,
+                sensor_status,
+            ),
         ];
         for (table, list, at, masks) in checked {
             let (Some(list), Some(masks)) = (list, masks) else {

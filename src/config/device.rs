@@ -490,8 +490,7 @@ pub(super) fn value_contradictions(
         let words = said.to_lowercase().replace(['_', '-'], " ");
         let healthy = ["ok", "none", "normal", "no fault", "no error"].contains(&words.trim())
             || words.starts_with("no ");
-        let faulty =
-            !healthy && ["fault", "error", "fail"].iter().any(|w| words.contains(w));
+        let faulty = !healthy && ["fault", "error", "fail"].iter().any(|w| words.contains(w));
         let passes = v & masks.fault == 0
             && v & masks.required == masks.required
             && equal.is_none_or(|e| e == v);
@@ -536,12 +535,7 @@ fn dbc_message(cx: &Context<'_>, key: &str, name: &str, p: &mut Problems) -> Opt
                 "its identifier (with frames.id_offset) does not fit its width (11 or 29 bits)",
             );
             if let Err(rule) = super::daemon::payload_length(cx.fd, usize::from(m.msg.len)) {
-                p.check(
-                    false,
-                    &k,
-                    format!("{name:?} ({} bytes)", m.msg.len),
-                    rule,
-                );
+                p.check(false, &k, format!("{name:?} ({} bytes)", m.msg.len), rule);
             }
             Some(m)
         }
@@ -914,8 +908,8 @@ mod tests {
             ..RawCommand::default()
         };
         let mut p = Problems::default();
-        let e = expect(&cx(), "drive.commands.at_start[0].expect", &raw, &mut p)
-            .ok_or("no expect")?;
+        let e =
+            expect(&cx(), "drive.commands.at_start[0].expect", &raw, &mut p).ok_or("no expect")?;
         assert!(p.0.is_empty(), "{:?}", p.0);
         let id = FrameId::standard(0x581);
         let frame = |d: &[u8]| Frame::new(id, d).ok_or("frame");

@@ -358,7 +358,8 @@ fn written_values(dbcs: &[Dbc], names: &Names) -> Result<(), DbcError> {
         for entry in table.flatten().unwrap_or_default() {
             let said = entry.description.to_lowercase();
             // "disabled" must not pass for "enable"'s code.
-            let names_it = |word: &str| said.contains(word) && !(word == "enable" && said.contains("disable"));
+            let names_it =
+                |word: &str| said.contains(word) && !(word == "enable" && said.contains("disable"));
             let own = codes.iter().find(|(c, _, _)| *c == entry.id);
             let ok = match own {
                 Some((_, word, _)) => names_it(word),
@@ -503,14 +504,14 @@ impl DbcMessage {
     /// The signal `name`; a multiplexed one is refused
     /// ([`DbcError::Multiplexed`]).
     pub fn signal(&self, name: &str) -> Result<Signal, DbcError> {
-        let (_, s, multiplexed) = self
-            .signals
-            .iter()
-            .find(|(n, _, _)| n == name)
-            .ok_or_else(|| DbcError::NoSignal {
-                message: self.name.clone(),
-                signal: name.to_owned(),
-            })?;
+        let (_, s, multiplexed) =
+            self.signals
+                .iter()
+                .find(|(n, _, _)| n == name)
+                .ok_or_else(|| DbcError::NoSignal {
+                    message: self.name.clone(),
+                    signal: name.to_owned(),
+                })?;
         if *multiplexed {
             return Err(DbcError::Multiplexed {
                 message: self.name.clone(),
@@ -900,7 +901,10 @@ mod tests {
             "VAL_ 320 State 0 \"STARTING\" 1 \"Running\" 2 \"FAULTED\" 3 \"stopped\" 7 \"reserved\" ;\nVAL_ 304 Enable 0 \"disabled\" 1 \"enabled\" ;",
         );
         assert!(layouts(&[words.clone()], &Names::default(), None).is_ok());
-        let flipped = words.replace("0 \"disabled\" 1 \"enabled\"", "0 \"enabled\" 1 \"disabled\"");
+        let flipped = words.replace(
+            "0 \"disabled\" 1 \"enabled\"",
+            "0 \"enabled\" 1 \"disabled\"",
+        );
         assert!(matches!(
             layouts(&[flipped], &Names::default(), None),
             Err(DbcError::ValueTable { value: 0, .. })
