@@ -185,14 +185,16 @@ fn every_construct_is_read_as_cantools_reads_it_or_refused_by_name() {
     // Extended ids serve as a layout's message; a multiplexed signal does
     // not, by name.
     let both = [texts[0].clone(), dbc::SHIPPED.to_owned()];
-    let mut n = Names::default();
-    n.encoder = [
-        Some("Extended".into()),
-        Some("IntelS".into()),
-        None,
-        None,
-        None,
-    ];
+    let mut n = Names {
+        encoder: [
+            Some("Extended".into()),
+            Some("IntelS".into()),
+            None,
+            None,
+            None,
+        ],
+        ..Names::default()
+    };
     let l = dbc::layouts(&both, &n, None).unwrap();
     assert!(l.encoder.msg.id.extended && l.encoder.msg.id.id == 0x0CF0_0401);
     n.encoder[0] = Some("MuxEncoder".into());

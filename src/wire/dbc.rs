@@ -840,14 +840,16 @@ mod tests {
              SG_ Temperature m1 : 8|32@1- (5e-07,0) [0|0] \"degC\" A\n \
              SG_ Counter : 40|8@1+ (1,0) [0|0] \"\" A\n",
         );
-        let mut n = Names::default();
-        n.encoder = [
-            Some("MuxEncoder".into()),
-            Some("Position".into()),
-            None,
-            None,
-            Some("Counter".into()),
-        ];
+        let n = Names {
+            encoder: [
+                Some("MuxEncoder".into()),
+                Some("Position".into()),
+                None,
+                None,
+                Some("Counter".into()),
+            ],
+            ..Names::default()
+        };
         let texts = [mux.clone(), SHIPPED.to_owned()];
         let e = layouts(&texts, &n, None).unwrap_err();
         assert!(
@@ -900,7 +902,7 @@ mod tests {
             "VAL_ 320 State 0 \"starting\" 1 \"running\" 2 \"fault\" 3 \"stopped\" ;",
             "VAL_ 320 State 0 \"STARTING\" 1 \"Running\" 2 \"FAULTED\" 3 \"stopped\" 7 \"reserved\" ;\nVAL_ 304 Enable 0 \"disabled\" 1 \"enabled\" ;",
         );
-        assert!(layouts(&[words.clone()], &Names::default(), None).is_ok());
+        assert!(layouts(std::slice::from_ref(&words), &Names::default(), None).is_ok());
         let flipped = words.replace(
             "0 \"disabled\" 1 \"enabled\"",
             "0 \"enabled\" 1 \"disabled\"",
