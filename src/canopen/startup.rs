@@ -136,16 +136,17 @@ pub enum StartupError {
         /// How long it was awaited.
         waited: Duration,
     },
-    /// The drive booted again while it was being configured: a reset
-    /// undoes the mapping and the settings written so far, so the NMT
-    /// start is not sent to it.
+    /// The drive kept booting again while it was being configured (each
+    /// boot-up undoes what was written, and the configuration starts over,
+    /// at most [`REBOOTS_MAX`] times): the NMT start is not sent to it.
     #[error(
-        "{node}: booted again (a boot-up message) during its configuration, at {what}: it reset what was written; the start is refused"
+        "{node}: booted again (a boot-up message) during its configuration more than {max} times, the last at {what}: the start is refused",
+        max = REBOOTS_MAX
     )]
     Rebooted {
         /// The drive.
         node: NodeId,
-        /// The step under way, in words.
+        /// The step under way at the last, in words.
         what: &'static str,
     },
     /// An SDO transfer failed.
@@ -198,7 +199,13 @@ pub struct Startup {
     awaiting_since: Option<Duration>,
     started: Started,
     outcome: Option<Result<Started, StartupError>>,
+    /// Boot-ups seen during the configuration, each a start over.
+    reboots: u8,
 }
+
+/// The most boot-ups during the configuration that start it over before
+/// the start is refused.
+pub const REBOOTS_MAX: u8 = 3;
 
 impl Startup {
     /// Begins at `now`: `boot_timeout` for the boot-up, each SDO reply
@@ -222,6 +229,7 @@ impl Startup {
             awaiting_since: None,
             started: Started::default(),
             outcome: None,
+            reboots: 0,
         };
         if setup.boot == Boot::ResetCommunication {
             s.transmit
@@ -270,14 +278,24 @@ impl Startup {
                     self.next(0, now);
                 }
             }
+            // A boot-up mid-configuration: the drive reset, and with it
+            // the mapping and settings written so far. Start over (a
+            // power-on boot-up still queued before the reset's is one),
+            // a bounded number of times.
             Phase::Step(k) | Phase::Again(k, _)
                 if frame.id == self.setup.node.heartbeat()
                     && heartbeat(frame) == Ok(NmtState::BootUp) =>
             {
-                self.fail(StartupError::Rebooted {
-                    node: self.setup.node,
-                    what: self.steps.get(k).map_or("the last step", Step::what),
-                });
+                if self.reboots < REBOOTS_MAX {
+                    self.reboots = self.reboots.saturating_add(1);
+                    self.started = Started::default();
+                    self.next(0, now);
+                } else {
+                    self.fail(StartupError::Rebooted {
+                        node: self.setup.node,
+                        what: self.steps.get(k).map_or("the last step", Step::what),
+                    });
+                }
             }
             Phase::Step(k) => {
                 if let Some(done) = self.sdo.handle(frame, now) {
@@ -805,21 +823,20 @@ pub(crate) mod tests {
         );
     }
 
-    #[test]
-    fn a_boot_up_during_the_configuration_refuses_the_start() {
-        // Issue 21 (smaller): a drive that resets in the middle of its
-        // configuration has lost its mapping; it must not be started.
+    /// Runs the start-up against `server`, with a boot-up of the drive
+    /// fed after each exchange in `boots`; the outcome and the server.
+    fn run_with_boot_ups(boots: &[usize]) -> (Option<Result<Started, StartupError>>, Server) {
         let mut server = Server::new();
         let mut s = startup(setup());
         let node = setup().node;
         let mut now = Duration::ZERO;
-        for exchange in 0..1000 {
-            if s.outcome().is_some() {
-                break;
-            }
+        for exchange in 0..10_000 {
             let mut replies = Vec::new();
             while let Some(f) = s.poll_transmit() {
                 replies.extend(server.answer(&f));
+            }
+            if s.outcome().is_some() {
+                break;
             }
             now += MS;
             if replies.is_empty() {
@@ -829,23 +846,34 @@ pub(crate) mod tests {
             for r in replies {
                 s.handle(&r, now);
             }
-            if exchange == 8 {
+            if boots.contains(&exchange) {
                 s.handle(&Frame::new(node.heartbeat(), &[0]).unwrap(), now);
             }
         }
-        let outcome = s.outcome().cloned();
+        (s.outcome().cloned(), server)
+    }
+
+    #[test]
+    fn a_boot_up_during_the_configuration_starts_it_over_or_refuses_the_start() {
+        // Issue 21 (smaller): a drive that resets in the middle of its
+        // configuration has lost its mapping. Once: written again from the
+        // start, then started.
+        let (once, server) = run_with_boot_ups(&[8]);
+        assert!(matches!(once, Some(Ok(_))), "{once:?}");
+        let device_type_reads = server.log.iter().filter(|w| w.1 == 0x1000).count();
+        assert_eq!(device_type_reads, 2, "read again from the start");
+        assert_eq!(server.nmt, [[0x82, 5], [0x01, 5]]);
+        // Again and again: refused, and never started.
+        let (outcome, server) = run_with_boot_ups(&[8, 12, 16, 20]);
         let Some(Err(e @ StartupError::Rebooted { .. })) = outcome else {
             panic!("{outcome:?}");
         };
         assert!(
             e.to_string().starts_with(
-                "node 5: booted again (a boot-up message) during its configuration, at "
+                "node 5: booted again (a boot-up message) during its configuration more than 3 times, the last at "
             ),
             "{e}"
         );
-        while let Some(f) = s.poll_transmit() {
-            let _ = server.answer(&f);
-        }
         assert_eq!(server.nmt, [[0x82, 5]], "never started");
     }
 }
