@@ -242,3 +242,20 @@ fn files_cantools_refuses_are_refused_in_its_words() {
         "message name \"Encoder\" is used twice in one DBC file (ids 0x110 and 0x111): rename one"
     );
 }
+
+#[test]
+fn every_shipped_dbc_passes_the_file_checks_and_cantools_reads_it() {
+    let root = Path::new(env!("CARGO_MANIFEST_DIR"));
+    for file in [
+        "config/tbac.dbc",
+        "config/examples/odrive.dbc",
+        "config/examples/ati-netft.dbc",
+        "config/examples/cubemars-mit.dbc",
+    ] {
+        let path = root.join(file);
+        dbc::check(&std::fs::read_to_string(&path).unwrap())
+            .unwrap_or_else(|e| panic!("{file}: {e}"));
+        let theirs = cantools(&path, &[]);
+        assert!(theirs.get("error").is_none(), "{file}: {theirs}");
+    }
+}
