@@ -222,7 +222,7 @@ impl Startup {
         let mut s = Startup {
             setup,
             steps: steps(&setup, mode_timeout),
-            phase: Phase::Boot(now + boot_timeout),
+            phase: Phase::Boot(now.saturating_add(boot_timeout)),
             boot_timeout,
             sdo: SdoClient::new(setup.node, sdo_timeout, retries),
             transmit: Vec::new(),
@@ -288,7 +288,7 @@ impl Startup {
             {
                 if self.reboots < REBOOTS_MAX {
                     self.reboots = self.reboots.saturating_add(1);
-                    self.started = Started::default();
+                    (self.started, self.awaiting_since) = (Started::default(), None);
                     self.next(0, now);
                 } else {
                     self.fail(StartupError::Rebooted {
@@ -398,7 +398,7 @@ impl Startup {
                 if now.saturating_sub(since) >= within {
                     return self.fail(bad(format!("expected {want} within {within:?}")));
                 }
-                self.phase = Phase::Again(k, now + POLL);
+                self.phase = Phase::Again(k, now.saturating_add(POLL));
                 return;
             }
             _ => {}
