@@ -652,7 +652,19 @@ fn command(cx: &Context<'_>, key: &str, c: &RawCommand, p: &mut Problems) -> Opt
             }
             let (vals, words) = values(key, &m, &c.signals, p);
             let list: Vec<(Signal, f64)> = vals.iter().map(|(_, s, x)| (*s, *x)).collect();
-            let frame = m.msg.frame_with(&list).ok()?;
+            let frame = match m.msg.frame_with(&list) {
+                Ok(f) => f,
+                Err(e) => {
+                    // Never a command dropped without a word.
+                    p.check(
+                        false,
+                        &format!("{key}.message"),
+                        format!("{name:?}"),
+                        &e.to_string(),
+                    );
+                    return None;
+                }
+            };
             (p.0.len() == before).then(|| Command {
                 what: if words.is_empty() {
                     name.clone()
