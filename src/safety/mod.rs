@@ -789,9 +789,15 @@ impl Monitor {
         let out = match (self.state, self.limits.fault_reaction) {
             (DaemonState::Fault, FaultReaction::Ramp(ramp_s)) => {
                 // Linear to zero over ramp_s, never above the hard limits.
+                // The cycle count is taken in f64 (no overflow at 2^32
+                // cycles latched), and once the ramp is at zero its start
+                // is forgotten: zero for ever, whatever the count does.
                 let cycles = (ramp_s / self.period_s).ceil().max(1.0);
-                let left = 1.0 - f64::from(self.fault_cycles + 1) / cycles;
-                let t = (self.ramp_from * left.max(0.0))
+                let left = (1.0 - (f64::from(self.fault_cycles) + 1.0) / cycles).max(0.0);
+                if left == 0.0 {
+                    self.ramp_from = 0.0;
+                }
+                let t = (self.ramp_from * left)
                     .clamp(self.limits.torque_min, self.limits.torque_max);
                 Command {
                     torque_nm: t,
@@ -1323,6 +1329,27 @@ mod tests {
         assert!(out[0] > 0.0 && out[0] < 8.0, "{out:?}");
         assert_eq!(out[9], 0.0, "zero after ramp_s / T cycles: {out:?}");
         assert!(out[10..].iter().all(|&t| t == 0.0));
+    }
+
+    #[test]
+    fn the_ramp_stays_at_zero_for_ever_once_there() {
+        // A fault while sending 6 Nm, the ramp run down, then 2^32
+        // cycles latched (49.7 days at 1 kHz): still zero, enable off.
+        let mut m = Monitor::new(limits(FaultReaction::Ramp(0.01)), T);
+        healthy_cycle(&mut m, 0.0);
+        for t in [2.0, 4.0, 6.0] {
+            assert_eq!(m.command(Some(t)).torque_nm, t);
+            healthy_cycle(&mut m, 0.0);
+        }
+        m.latch(Fault::Controller);
+        let ramp: Vec<f64> = (0..20).map(|_| m.command(Some(6.0)).torque_nm).collect();
+        assert!(ramp[0] > 0.0 && ramp[19] == 0.0, "{ramp:?}");
+        m.fault_cycles = u32::MAX - 1;
+        for _ in 0..3 {
+            let c = m.command(Some(6.0));
+            assert_eq!((c.torque_nm, c.enable), (0.0, false));
+        }
+        assert_eq!(m.fault_cycles, u32::MAX);
     }
 
     #[test]
