@@ -24,7 +24,9 @@ use std::time::{Duration, SystemTime};
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 pub enum Event {
     /// A data frame, with the time the kernel received it (SocketCAN's
-    /// `SO_TIMESTAMPNS`; the send time on the loopback), if known.
+    /// `SO_TIMESTAMPNS`; the send time on the loopback), if known. It is
+    /// CLOCK_REALTIME, which may be stepped either way: the daemon bounds
+    /// every difference of these it decides on by the cycles that passed.
     Frame(Frame, Option<SystemTime>),
     /// The controller reported an error condition.
     Fault(BusFault),

@@ -92,6 +92,52 @@ impl Refusals {
     }
 }
 
+/// When a sample came: the kernel's receive time (`SO_TIMESTAMPNS`, if
+/// the bus says) and the loop's tick count then. The kernel's times are
+/// CLOCK_REALTIME, which NTP or a hand may step either way at any moment,
+/// so a decision never rests on their difference alone: the ticks that
+/// passed bound it ([`Received::speed_s`], [`Received::age_s`]).
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+struct Received {
+    at: Option<SystemTime>,
+    /// [`JointLoop::ticks`] when it was accepted: the cycles run before it.
+    tick: u64,
+}
+
+impl Received {
+    /// The kernel's time from `self` to `later` [s]; a wall clock stepped
+    /// back reads 0.
+    fn kernel_s(&self, later: Option<SystemTime>) -> Option<f64> {
+        let (later, at) = later.zip(self.at)?;
+        Some(later.duration_since(at).map_or(0.0, |d| d.as_secs_f64()))
+    }
+
+    /// The time over which the jump from the sample of `self` to that of
+    /// `next` is taken [s]: the longer of the kernel's time between them
+    /// and `counter_s` (the periods the counter steps claim), but never
+    /// longer than the cycles between their arrivals could hold (each
+    /// came within the period before the cycle that took it), so that a
+    /// wall clock stepped forward (an NTP step of 10 s) cannot make a
+    /// jump look slow; `None` when neither time is known.
+    fn speed_s(&self, next: &Received, counter_s: Option<f64>, period_s: f64) -> Option<f64> {
+        let by_kernel = self.kernel_s(next.at);
+        let since = match (by_kernel, counter_s) {
+            (Some(k), Some(c)) => k.max(c),
+            (k, c) => k.or(c)?,
+        };
+        let cycles = next.tick.saturating_sub(self.tick).saturating_add(1);
+        Some(since.min(cycles as f64 * period_s))
+    }
+
+    /// Its age at tick `tick`, when the runner's clock says `now` [s]: the
+    /// kernel's, but at least the cycles that passed since, so that a wall
+    /// clock stepped back cannot make an old sample look new.
+    fn age_s(&self, now: Option<SystemTime>, tick: u64, period_s: f64) -> f64 {
+        let by_cycles = tick.saturating_sub(self.tick) as f64 * period_s;
+        self.kernel_s(now).map_or(by_cycles, |k| k.max(by_cycles))
+    }
+}
+
 /// One cycle's telemetry: the leading columns are those of `tbac sim`.
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct Record {
@@ -161,14 +207,15 @@ pub struct JointLoop {
     encoder_seq: Sequence,
     force_seq: Sequence,
     force_asm: ForceAssembler,
-    /// The fresh encoder sample, when the kernel received it (if the bus
-    /// says), and the sample periods since the one the monitor saw
-    /// before, by the counter: each accepted step is at most
-    /// `frames.max_delta_counter`, so a forged counter cannot claim more.
-    fresh_encoder: Option<(EncoderSample, Option<SystemTime>, u64)>,
-    last_encoder_at: Option<SystemTime>,
-    /// When the kernel received the last whole force sample.
-    last_force_at: Option<SystemTime>,
+    /// The fresh encoder sample, when it came, and the sample periods
+    /// since the one the monitor saw before, by the counter: each
+    /// accepted step is at most `frames.max_delta_counter`, so a forged
+    /// counter cannot claim more.
+    fresh_encoder: Option<(EncoderSample, Received, u64)>,
+    /// When the encoder sample the monitor saw last came.
+    last_encoder: Option<Received>,
+    /// When the last whole force sample came.
+    last_force: Option<Received>,
     fresh_force: Option<ForceSample>,
     last_q: f64,
     last_f: f64,
@@ -230,8 +277,8 @@ impl JointLoop {
             force_seq: Sequence::new(joint.layouts.max_delta_counter),
             force_asm: ForceAssembler::default(),
             fresh_encoder: None,
-            last_encoder_at: None,
-            last_force_at: None,
+            last_encoder: None,
+            last_force: None,
             fresh_force: None,
             last_q: 0.0,
             last_f: 0.0,
@@ -460,7 +507,11 @@ impl JointLoop {
                 DriveFrame::Sample(s) => {
                     // No counter: one period since the sample before.
                     let before = self.fresh_encoder.map_or(0, |(_, _, p)| p);
-                    self.fresh_encoder = Some((s, at, before + 1));
+                    let got = Received {
+                        at,
+                        tick: self.ticks,
+                    };
+                    self.fresh_encoder = Some((s, got, before.saturating_add(1)));
                     return Ok(Accepted::Encoder);
                 }
                 DriveFrame::Other => return Ok(Accepted::Other),
@@ -479,7 +530,11 @@ impl JointLoop {
             // Two samples in one cycle: the newer counts, the periods add
             // up from the one the monitor saw before.
             let before = self.fresh_encoder.map_or(0, |(_, _, p)| p);
-            self.fresh_encoder = Some((s, at, before + periods));
+            let got = Received {
+                at,
+                tick: self.ticks,
+            };
+            self.fresh_encoder = Some((s, got, before.saturating_add(periods)));
             return Ok(Accepted::Encoder);
         }
         if l.force.ids().any(|id| id == frame.id) {
@@ -495,7 +550,10 @@ impl JointLoop {
             }
             self.answered(1, answers);
             self.fresh_force = Some(s);
-            self.last_force_at = at.or(self.last_force_at);
+            self.last_force = Some(Received {
+                at,
+                tick: self.ticks,
+            });
             return Ok(Accepted::Force);
         }
         if let Some(r) = l.reset
@@ -648,34 +706,33 @@ impl JointLoop {
                 r.tripped(self.ticks, s.refused_max, s.refused_window_cycles)
                     .then_some(Fault::InputInvalid { id, input, reason })
             });
-        self.ticks += 1;
+        let tick = self.ticks;
+        self.ticks = self.ticks.saturating_add(1);
         // The time the jump took: the kernel's between the samples, or the
         // sample periods the (bounded) counter steps account for, which
         // ever is longer: a burst of frames that arrived together still
         // took their periods, and a frame sent right after a live one
-        // took no more than its counter may claim.
+        // took no more than its counter may claim. Neither more than the
+        // cycles between them hold ([`Received::speed_s`]).
         let period_s = self.period_s;
-        let enc = enc.map(|(e, at, periods)| {
-            let by_kernel = at
-                .zip(self.last_encoder_at)
-                .map(|(now, before)| now.duration_since(before).map_or(0.0, |d| d.as_secs_f64()));
+        let enc = enc.map(|(e, got, periods)| {
             let by_counter = e.counter.map(|_| periods as f64 * period_s);
-            self.last_encoder_at = at.or(self.last_encoder_at);
-            let since = match (by_kernel, by_counter) {
-                (Some(k), Some(c)) => Some(k.max(c)),
-                (k, c) => k.or(c),
-            };
+            let since = self
+                .last_encoder
+                .and_then(|before| before.speed_s(&got, by_counter, period_s));
+            self.last_encoder = Some(got);
             (e, since)
         });
-        // Staleness by the kernel's clock, where configured: `now` is the
-        // runner's (the core reads no clock).
+        // Staleness in time, where configured: `now` is the runner's (the
+        // core reads no clock), the age at least the cycles since the
+        // sample ([`Received::age_s`]).
         let stale_for = [
-            (InputKind::Encoder, s.encoder_stale_s, self.last_encoder_at),
-            (InputKind::Force, s.force_stale_s, self.last_force_at),
+            (InputKind::Encoder, s.encoder_stale_s, self.last_encoder),
+            (InputKind::Force, s.force_stale_s, self.last_force),
         ]
         .into_iter()
-        .find_map(|(input, limit, at)| {
-            let age_s = now?.duration_since(at?).ok()?.as_secs_f64();
+        .find_map(|(input, limit, got)| {
+            let age_s = got?.age_s(now, tick, period_s);
             (age_s > limit?).then_some(Fault::StaleFor { input, age_s })
         });
         // The drive's own word on itself (CiA 402): its state machine, an
@@ -1022,6 +1079,76 @@ mod tests {
             (fault.code(), fault.to_string()),
             (4, "no fresh encoder sample for 0.006 s".to_owned())
         );
+    }
+
+    #[test]
+    fn a_wall_clock_step_cannot_switch_the_speed_check_off() {
+        // Sample 1 at 0 rad, the next cycle sample 2 (counter + 1) at
+        // 1.5 rad, stamped 10 s later (an NTP or manual step of
+        // CLOCK_REALTIME) or 1 ms later: a jump in one cycle either way.
+        let t0 = SystemTime::UNIX_EPOCH + std::time::Duration::from_secs(1_700_000_000);
+        for later in [
+            std::time::Duration::from_secs(10),
+            std::time::Duration::from_millis(1),
+        ] {
+            let mut j = joint();
+            samples_at(&mut j, 0.0, 1, Some(t0));
+            j.cycle(0, Some(t0), false, None, true).unwrap();
+            assert_eq!(j.monitor().state(), DaemonState::Running);
+            samples_at(&mut j, 1.5, 2, Some(t0 + later));
+            let out = j.cycle(1, Some(t0 + later), false, None, true).unwrap();
+            assert!(
+                matches!(j.monitor().fault(), Some(Fault::VelocityLimit(v)) if v >= 750.0),
+                "{later:?}: {:?}",
+                j.monitor().fault()
+            );
+            let sent = j.layouts().torque.decode(&out.torque.unwrap()).unwrap();
+            assert_eq!((sent.torque_nm, sent.enable), (0.0, false));
+        }
+        // Stepped back: the jump is taken over one period, a fault too.
+        let mut j = joint();
+        samples_at(&mut j, 0.0, 1, Some(t0));
+        j.cycle(0, Some(t0), false, None, true).unwrap();
+        let back = t0 - std::time::Duration::from_secs(10);
+        samples_at(&mut j, 0.01, 2, Some(back));
+        j.cycle(1, Some(back), false, None, true).unwrap();
+        assert_eq!(j.monitor().fault(), Some(Fault::VelocityLimit(10.0)));
+    }
+
+    #[test]
+    fn a_wall_clock_step_back_cannot_skip_the_staleness_in_time() {
+        // encoder_stale_s = 5 ms (500 cycles by count): the wall clock
+        // stepped back 10 s after the last sample; the encoder then
+        // falls silent. The cycles that passed age it: a fault at the
+        // sixth, not 10 s later.
+        let root = Path::new(env!("CARGO_MANIFEST_DIR"));
+        let text = std::fs::read_to_string(root.join("config/vcan.toml")).unwrap();
+        let cfg = RawDaemon::parse(&text).unwrap().validate(root).unwrap();
+        let mut joint = cfg.joints[0].clone();
+        joint.safety.encoder_stale_s = Some(0.005);
+        joint.safety.force_stale_s = Some(0.005);
+        let mut j = JointLoop::new(&joint, T);
+        let t0 = SystemTime::UNIX_EPOCH + std::time::Duration::from_secs(1_700_000_000);
+        samples_at(&mut j, 0.0, 1, Some(t0));
+        j.cycle(0, Some(t0), false, None, true).unwrap();
+        assert_eq!(j.monitor().state(), DaemonState::Running);
+        let back = t0 - std::time::Duration::from_secs(10);
+        let mut faulted_at = None;
+        for k in 1..=20u64 {
+            let now = back + std::time::Duration::from_millis(k);
+            j.cycle(k, Some(now), false, None, false).unwrap();
+            if faulted_at.is_none() && j.monitor().state() == DaemonState::Fault {
+                faulted_at = Some(k);
+            }
+        }
+        assert_eq!(faulted_at, Some(6), "{:?}", j.monitor().fault());
+        assert!(matches!(
+            j.monitor().fault(),
+            Some(Fault::StaleFor {
+                input: InputKind::Encoder,
+                age_s
+            }) if (age_s - 0.006).abs() < 1e-9
+        ));
     }
 
     #[test]
