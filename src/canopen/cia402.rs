@@ -16,7 +16,13 @@
 //! Fault reset is a rising edge of controlword bit 7 (a level held high
 //! resets nothing more): the machine sends bit 7 clear in Fault, so that
 //! the request's word with bit 7 set is an edge, and clears it again once
-//! the drive has left Fault.
+//! the drive has left Fault. A reset asked in Fault reaction active waits
+//! (bit 7 clear) for Fault and then sends the edge. Either way the drive
+//! has the transition time from the request to leave its fault, or the
+//! machine reports it ([`DriveFault::ResetRefused`],
+//! [`DriveFault::Stuck`]): a reset never leaves the drive stuck without
+//! a word. So does a drive that stays in a fault while the daemon wants
+//! it enabled.
 
 /// The drive's state, from the statusword (CiA 402-2 table 30).
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
@@ -201,8 +207,10 @@ enum Goal {
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 enum Reset {
     Idle,
-    /// Bit 7 set, held until the drive leaves Fault, for so many cycles.
-    Holding(u32),
+    /// Asked so many cycles ago: bit 7 clear while the drive is in Fault
+    /// reaction active, then (once in Fault) set, held until the drive
+    /// leaves Fault; `edge` once the word with bit 7 set went out.
+    Asked { cycles: u32, edge: bool },
 }
 
 /// The master's side of the power state machine. See the module doc.
@@ -261,11 +269,15 @@ impl PowerMachine {
         }
     }
 
-    /// Asks for a fault reset if the drive is in Fault (a rising edge of
-    /// bit 7); nothing otherwise.
+    /// Asks for a fault reset if the drive is in Fault or in Fault
+    /// reaction active (a rising edge of bit 7, once it is in Fault);
+    /// nothing otherwise.
     pub fn reset_fault(&mut self) {
-        if self.state == Some(PowerState::Fault) && self.reset == Reset::Idle {
-            self.reset = Reset::Holding(0);
+        if self.state.is_some_and(PowerState::faulted) && self.reset == Reset::Idle {
+            self.reset = Reset::Asked {
+                cycles: 0,
+                edge: false,
+            };
         }
     }
 
@@ -298,12 +310,20 @@ impl PowerMachine {
         {
             fault = self.check(s);
         }
-        if let Reset::Holding(n) = self.reset
-            && n > self.limit
-            && self.state.is_some_and(PowerState::faulted)
+        if let (Reset::Asked { cycles, .. }, Some(s)) = (self.reset, self.state)
+            && cycles > self.limit
+            && s.faulted()
         {
             self.reset = Reset::Idle;
-            fault = fault.or(Some(DriveFault::ResetRefused { cycles: n }));
+            fault = fault.or(Some(if s == PowerState::Fault {
+                DriveFault::ResetRefused { cycles }
+            } else {
+                DriveFault::Stuck {
+                    stuck_in: s,
+                    towards: "fault, for its fault reset",
+                    cycles,
+                }
+            }));
         }
         if fault.is_some() && self.goal == Goal::Enabled {
             self.stop(self.reaction);
@@ -316,16 +336,20 @@ impl PowerMachine {
     /// [`PowerMachine::stop`] the cycle decided.
     pub fn controlword(&mut self) -> u16 {
         let controlword = match (self.reset, self.state) {
-            (Reset::Holding(n), Some(s)) if s.faulted() => {
-                // The edge: bit 7 clear in the word before.
-                if self.last_controlword & controlword::FAULT_RESET == 0 || n > 0 {
-                    self.reset = Reset::Holding(n + 1);
+            (Reset::Asked { cycles, edge }, Some(s)) if s.faulted() => {
+                // The edge: in Fault (a drive reacting to its fault takes
+                // none), after a word with bit 7 clear.
+                let cycles = cycles.saturating_add(1);
+                let edge = s == PowerState::Fault
+                    && (edge || self.last_controlword & controlword::FAULT_RESET == 0);
+                self.reset = Reset::Asked { cycles, edge };
+                if edge {
                     controlword::FAULT_RESET
                 } else {
                     controlword::DISABLE_VOLTAGE
                 }
             }
-            (Reset::Holding(_), _) => {
+            (Reset::Asked { .. }, _) => {
                 // Out of Fault: bit 7 clear again, ready for a next edge.
                 self.reset = Reset::Idle;
                 controlword::DISABLE_VOLTAGE
@@ -345,13 +369,25 @@ impl PowerMachine {
     fn check(&mut self, s: PowerState) -> Option<DriveFault> {
         let sw = self.statusword;
         if s.faulted() {
-            // Reported once per fault: on the way in.
+            // Reported once per fault: on the way in. A drive that stays
+            // in it while the daemon wants it enabled (after a reset the
+            // drive did not take) did not reach Operation enabled in time;
+            // while a reset is under way, its own time is what counts.
             let new = !self.in_fault;
             self.in_fault = true;
-            return new.then_some(DriveFault::Faulted {
-                state: s,
-                statusword: sw,
-            });
+            let stuck = self.goal == Goal::Enabled
+                && self.reset == Reset::Idle
+                && self.waited > self.limit;
+            return new
+                .then_some(DriveFault::Faulted {
+                    state: s,
+                    statusword: sw,
+                })
+                .or(stuck.then_some(DriveFault::Stuck {
+                    stuck_in: s,
+                    towards: "operation enabled",
+                    cycles: self.waited,
+                }));
         }
         self.in_fault = false;
         match self.goal {
@@ -632,6 +668,95 @@ mod tests {
             .collect();
         assert_eq!(faults, [DriveFault::ResetRefused { cycles: 6 }]);
         assert_eq!(cycle(&mut m, Some(sw(Fault))).0, DISABLE_VOLTAGE);
+    }
+
+    #[test]
+    fn a_reset_in_fault_reaction_active_waits_for_fault_then_sends_the_edge() {
+        // Operation enabled, then the drive's own fault reaction: the
+        // fault is reported; a reset asked now sends bit 7 clear until
+        // the drive is in Fault, then the edge, and the drive leaves it.
+        let mut m = PowerMachine::new(10, Stop::QuickStop);
+        let mut d = Drive::new(0);
+        m.enable();
+        run(&mut m, &mut d, 10);
+        assert!(m.torque_allowed());
+        let (_, fault) = cycle(&mut m, Some(sw(FaultReactionActive)));
+        assert!(matches!(fault, Some(DriveFault::Faulted { .. })));
+        m.reset_fault();
+        let (words, faults) = (0..3)
+            .map(|_| cycle(&mut m, Some(sw(FaultReactionActive))))
+            .unzip::<_, _, Vec<_>, Vec<_>>();
+        assert!(words.iter().all(|&w| w == DISABLE_VOLTAGE), "{words:?}");
+        assert!(faults.iter().all(Option::is_none));
+        d.state = Fault;
+        m.enable();
+        let (words, faults) = run(&mut m, &mut d, 20);
+        assert!(faults.is_empty(), "{faults:?}");
+        assert_eq!(
+            dedup(&words)[..4],
+            [FAULT_RESET, DISABLE_VOLTAGE, SHUTDOWN, SWITCH_ON],
+            "{words:?}"
+        );
+        assert!(m.torque_allowed());
+    }
+
+    #[test]
+    fn a_reset_that_does_not_get_the_drive_out_of_its_fault_in_time_is_a_fault() {
+        // Held in Fault reaction active past the transition time: a fault.
+        let mut m = PowerMachine::new(10, Stop::QuickStop);
+        m.enable();
+        cycle(&mut m, Some(sw(FaultReactionActive)));
+        m.reset_fault();
+        m.enable();
+        let faults: Vec<_> = (0..3000)
+            .filter_map(|_| cycle(&mut m, Some(sw(FaultReactionActive))).1)
+            .collect();
+        assert_eq!(
+            faults[0],
+            DriveFault::Stuck {
+                stuck_in: FaultReactionActive,
+                towards: "fault, for its fault reset",
+                cycles: 11
+            },
+            "{faults:?}"
+        );
+        // In Fault after the reaction, the edge not taken: a fault too,
+        // and a second reset is taken (and sends its edge again).
+        let mut m = PowerMachine::new(10, Stop::QuickStop);
+        m.enable();
+        cycle(&mut m, Some(sw(FaultReactionActive)));
+        m.reset_fault();
+        m.enable();
+        let mut words = Vec::new();
+        let mut faults = Vec::new();
+        for _ in 0..3000 {
+            let (w, f) = cycle(&mut m, Some(sw(Fault)));
+            words.push(w);
+            faults.extend(f);
+        }
+        assert!(words.contains(&FAULT_RESET));
+        assert!(
+            matches!(faults[..], [DriveFault::ResetRefused { cycles: 11 }, ..]),
+            "{faults:?}"
+        );
+        m.reset_fault();
+        assert_eq!(cycle(&mut m, Some(sw(Fault))).0, FAULT_RESET);
+        // No reset at all, the daemon wanting the drive up: a fault
+        // within the transition time too.
+        let mut m = PowerMachine::new(10, Stop::QuickStop);
+        cycle(&mut m, Some(sw(Fault)));
+        m.enable();
+        let faults: Vec<_> = (0..30)
+            .filter_map(|_| cycle(&mut m, Some(sw(Fault))).1)
+            .collect();
+        assert_eq!(
+            faults,
+            [DriveFault::Stuck {
+                stuck_in: Fault,
+                towards: "operation enabled",
+                cycles: 11
+            }]
+        );
     }
 
     #[test]

@@ -869,6 +869,7 @@ impl JointLoop {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::canopen::drive::DriveConfig;
     use crate::config::RawDaemon;
     use std::path::Path;
 
@@ -949,6 +950,116 @@ mod tests {
             })
             .unwrap();
         [a, b.unwrap()]
+    }
+
+    /// config/cia402.toml's joint, its drive's fault reaction `reaction`.
+    fn cia402(reaction: &str) -> (JointLoop, DriveConfig) {
+        let root = Path::new(env!("CARGO_MANIFEST_DIR"));
+        let text = std::fs::read_to_string(root.join("config/cia402.toml")).unwrap();
+        let text = text.replacen("fault_reaction = \"zero\"", reaction, 1);
+        let cfg = RawDaemon::parse(&text).unwrap().validate(root).unwrap();
+        let d = cfg.joints[0].drive.unwrap();
+        (JointLoop::new(&cfg.joints[0], cfg.period_s), d)
+    }
+
+    /// One cycle `k` of a CiA 402 joint whose drive is in `state` at 0 rad
+    /// (its TPDO, its heartbeat, a zero force sample): the output and the
+    /// RPDO's controlword and target torque.
+    fn cia402_cycle(
+        (j, d): (&mut JointLoop, &DriveConfig),
+        k: u64,
+        state: crate::canopen::cia402::PowerState,
+    ) -> (Output, u16, i16) {
+        let node = d.setup.node;
+        let [s0, s1] = crate::sim::cia402::statusword(state).to_le_bytes();
+        let tpdo = Frame::fixed(node.tpdo(d.setup.tpdo_state), [s0, s1, 0, 0, 0, 0, 0, 0]);
+        let beat = Frame::fixed(node.heartbeat(), [0x05]);
+        let (force, _) = j
+            .layouts()
+            .force
+            .encode(&ForceSample {
+                force_nm: 0.0,
+                status: 0,
+                counter: Some(k),
+            })
+            .unwrap();
+        for f in [force, beat, tpdo] {
+            j.accept(&f, None).unwrap();
+        }
+        let out = j.cycle(k, None, false, None, true).unwrap();
+        let p = out.torque.unwrap();
+        let p = p.payload();
+        let cw = u16::from_le_bytes([p[0], p[1]]);
+        (out, cw, i16::from_le_bytes([p[2], p[3]]))
+    }
+
+    /// Walks a CiA 402 joint's drive, obeying its controlwords, up to
+    /// Operation enabled and the joint to Running, from cycle `k`; the
+    /// next cycle.
+    fn cia402_up(j: &mut JointLoop, d: &DriveConfig, mut k: u64) -> u64 {
+        use crate::canopen::cia402::PowerState;
+        let mut state = PowerState::SwitchOnDisabled;
+        let mut last = 0u16;
+        while j.monitor().state() != DaemonState::Running {
+            assert!(k < 100, "{:?}", j.monitor().fault());
+            let (_, cw, _) = cia402_cycle((j, d), k, state);
+            let edge = cw & 0x80 != 0 && last & 0x80 == 0;
+            state = crate::sim::cia402::next_state(state, cw, edge).unwrap_or(state);
+            last = cw;
+            k += 1;
+        }
+        k
+    }
+
+    #[test]
+    fn a_reset_in_the_drives_fault_reaction_sends_the_edge_once_in_fault_or_faults() {
+        use crate::canopen::cia402::PowerState::{Fault as InFault, FaultReactionActive};
+        // The drive reacts to a fault of its own; a reset is accepted
+        // meanwhile. Then (a) Fault, the edge taken: up and running
+        // again; (b) Fault for good: code 18 within the transition time
+        // (state_change_timeout_s = 0.5 s, 500 cycles), and a second
+        // reset is not "nothing to reset".
+        for takes_the_edge in [true, false] {
+            let (mut j, d) = cia402("fault_reaction = \"zero\"");
+            let mut k = cia402_up(&mut j, &d, 0);
+            for _ in 0..2 {
+                cia402_cycle((&mut j, &d), k, FaultReactionActive);
+                k += 1;
+            }
+            assert_eq!(j.monitor().fault().map(|f| f.code()), Some(18));
+            assert_eq!(j.reset(), Ok(()));
+            for _ in 0..3 {
+                let (_, cw, t) = cia402_cycle((&mut j, &d), k, FaultReactionActive);
+                assert_eq!((cw & 0x80, t), (0, 0));
+                k += 1;
+            }
+            let mut edges = 0;
+            let mut faulted_after = None;
+            for n in 0..3000 {
+                let (_, cw, _) = cia402_cycle((&mut j, &d), k, InFault);
+                k += 1;
+                edges += usize::from(cw & 0x80 != 0);
+                if edges > 0 && takes_the_edge {
+                    break;
+                }
+                if j.monitor().state() == DaemonState::Fault {
+                    faulted_after = Some(n);
+                    break;
+                }
+            }
+            assert!(edges > 0, "no fault-reset edge");
+            if takes_the_edge {
+                cia402_up(&mut j, &d, k);
+                assert_eq!(j.monitor().fault(), None);
+            } else {
+                assert!(
+                    faulted_after.is_some_and(|n| n <= 500),
+                    "{faulted_after:?}"
+                );
+                assert_eq!(j.monitor().fault().map(|f| f.code()), Some(18));
+                assert_ne!(j.reset(), Err(crate::safety::ResetRefused::NotFaulted));
+            }
+        }
     }
 
     #[test]
