@@ -283,15 +283,29 @@ impl Cia402 {
         (torque_nm / self.cfg.nm_per_unit()).round() as i16
     }
 
+    /// The target torque this cycle's RPDO carries for `torque_nm`: its
+    /// units if `enable` and the drive is in Operation enabled, else 0.
+    fn target(&self, torque_nm: f64, enable: bool) -> i16 {
+        if enable && self.ready() {
+            self.units(torque_nm)
+        } else {
+            0
+        }
+    }
+
+    /// The torque [Nm] this cycle's RPDO carries for `torque_nm` (what a
+    /// decoder of it reads back): 0 unless `enable` and the drive is in
+    /// Operation enabled, as [`Cia402::command`] sends it; a fault's ramp
+    /// included.
+    pub fn carries(&self, torque_nm: f64, enable: bool) -> f64 {
+        f64::from(self.target(torque_nm, enable)) * self.cfg.nm_per_unit()
+    }
+
     /// This cycle's RPDO: the controlword, and the torque if `enable` and
     /// the drive is in Operation enabled, else 0.
     pub fn command(&mut self, torque_nm: f64, enable: bool) -> Frame {
         let cw = self.power.controlword();
-        let target = if enable && self.ready() {
-            self.units(torque_nm)
-        } else {
-            0
-        };
+        let target = self.target(torque_nm, enable);
         let [c0, c1] = cw.to_le_bytes();
         let [t0, t1] = target.to_le_bytes();
         Frame::fixed(

@@ -658,6 +658,16 @@ impl JointLoop {
         }
     }
 
+    /// The torque [Nm] the command frame carries for `cmd`: on the wire
+    /// ([`Self::on_wire`]); for a CiA 402 drive 0 unless the drive may be
+    /// given torque ([`Cia402::carries`]), a fault's ramp included.
+    fn carried(&self, cmd: crate::safety::Command) -> f64 {
+        match &self.drive {
+            Some(d) => d.carries(cmd.torque_nm, cmd.enable),
+            None => self.on_wire(cmd.torque_nm),
+        }
+    }
+
     /// The command frame: the torque frame with its counter advancing (a
     /// drive that checks it sees a gap only where a frame was lost), or
     /// the CiA 402 drive's RPDO with the controlword its state machine
@@ -824,7 +834,7 @@ impl JointLoop {
         // decoder of the frame reads back: the controller's float rounded
         // to the signal's resolution and saturated at its raw range.
         let cmd = self.monitor.command(proposed.map(|t| self.on_wire(t)));
-        let sent = self.on_wire(cmd.torque_nm);
+        let sent = self.carried(cmd);
         self.last_tau = sent;
         let send = step
             || matches!(
@@ -966,13 +976,27 @@ mod tests {
     /// (its TPDO, its heartbeat, a zero force sample): the output and the
     /// RPDO's controlword and target torque.
     fn cia402_cycle(
-        (j, d): (&mut JointLoop, &DriveConfig),
+        jd: (&mut JointLoop, &DriveConfig),
         k: u64,
         state: crate::canopen::cia402::PowerState,
     ) -> (Output, u16, i16) {
+        cia402_cycle_at(jd, k, state, 0)
+    }
+
+    /// [`cia402_cycle`] with the drive at `increments`.
+    fn cia402_cycle_at(
+        (j, d): (&mut JointLoop, &DriveConfig),
+        k: u64,
+        state: crate::canopen::cia402::PowerState,
+        increments: i32,
+    ) -> (Output, u16, i16) {
         let node = d.setup.node;
         let [s0, s1] = crate::sim::cia402::statusword(state).to_le_bytes();
-        let tpdo = Frame::fixed(node.tpdo(d.setup.tpdo_state), [s0, s1, 0, 0, 0, 0, 0, 0]);
+        let [q0, q1, q2, q3] = increments.to_le_bytes();
+        let tpdo = Frame::fixed(
+            node.tpdo(d.setup.tpdo_state),
+            [s0, s1, q0, q1, q2, q3, 0, 0],
+        );
         let beat = Frame::fixed(node.heartbeat(), [0x05]);
         let (force, _) = j
             .layouts()
@@ -1009,6 +1033,30 @@ mod tests {
             k += 1;
         }
         k
+    }
+
+    #[test]
+    fn a_cia402_joints_record_carries_the_rpdos_torque_during_a_ramp() {
+        use crate::canopen::cia402::PowerState::{FaultReactionActive, OperationEnabled};
+        // fault_reaction = "ramp": the monitor ramps, but a CiA 402
+        // drive is given 0 once faulted (its own stop brakes it): the
+        // record says 0 as the RPDO does, never the ramp.
+        let (mut j, d) = cia402("fault_reaction = \"ramp\"\nramp_s = 0.01");
+        let mut k = cia402_up(&mut j, &d, 0);
+        let mut pushed = false;
+        for n in 0..3 {
+            let (out, _, t) = cia402_cycle_at((&mut j, &d), k, OperationEnabled, n);
+            k += 1;
+            assert_eq!(out.record.tau, f64::from(t) * d.nm_per_unit());
+            pushed |= t != 0;
+        }
+        assert!(pushed, "the torque is not zero before the fault");
+        for _ in 0..20 {
+            let (out, _, t) = cia402_cycle_at((&mut j, &d), k, FaultReactionActive, 2);
+            k += 1;
+            assert_eq!(out.record.fault_code, 18);
+            assert_eq!((t, out.record.tau), (0, 0.0));
+        }
     }
 
     #[test]
