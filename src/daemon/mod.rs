@@ -636,6 +636,11 @@ impl JointLoop {
         self.monitor.latch(fault);
     }
 
+    /// The last samples' q_s [rad] and f [Nm].
+    pub fn last_inputs(&self) -> (f64, f64) {
+        (self.last_q, self.last_f)
+    }
+
     /// The torque last sent [Nm].
     pub fn last_tau(&self) -> f64 {
         self.last_tau

@@ -589,6 +589,24 @@ impl<'a, B: Bus> BusLoop<'a, B> {
         }
     }
 
+    /// Under "arm", the joint whose fault the arm takes: the first with a
+    /// fault of its own, else the first faulted; `None` under "joint".
+    fn arm_fault(&self) -> Option<usize> {
+        if self.fault_scope != FaultScope::Arm {
+            return None;
+        }
+        let own = |j: &JointLoop| {
+            j.monitor()
+                .fault()
+                .is_some_and(|f| !matches!(f, Fault::Arm(_)))
+        };
+        self.joints.iter().position(own).or_else(|| {
+            self.joints
+                .iter()
+                .position(|j| j.monitor().state() == DaemonState::Fault)
+        })
+    }
+
     /// A tare request (SIGUSR2): each joint's sensor tare frames, sent
     /// only where the monitor allows ([`crate::safety::Monitor::may_tare`]):
     /// faulted, the torque off, a fresh force within `tare_force_max`.
@@ -781,6 +799,28 @@ impl<'a, B: Bus> BusLoop<'a, B> {
                 });
             }
         }
+        // Under "arm" a fault of the last cycle reaches every joint before
+        // a reset of this one is weighed: a reset asked at once resets the
+        // arm as one (or none of it), never the faulted joint alone while
+        // the others run on.
+        if let Some(first) = self.arm_fault() {
+            for (i, j) in self.joints.iter_mut().enumerate() {
+                let before = j.monitor().state();
+                if i == first || matches!(before, DaemonState::Fault | DaemonState::Stopped) {
+                    continue;
+                }
+                j.latch(Fault::Arm(first));
+                let (q_s, f) = j.last_inputs();
+                let _ = control.events.push(LoopEvent::Fault {
+                    joint: i,
+                    fault: Fault::Arm(first),
+                    cycle: n,
+                    q_s,
+                    f,
+                    tau_before: j.last_tau(),
+                });
+            }
+        }
         let signalled = control.reset.swap(false, Ordering::AcqRel);
         let framed = std::mem::take(&mut self.reset_frames);
         if signalled || framed != 0 {
@@ -826,22 +866,9 @@ impl<'a, B: Bus> BusLoop<'a, B> {
                 let _ = control.events.push(event);
             }
         }
-        // Under "arm" no joint runs while another is latched: a fault of
-        // the last cycle reaches the joints before it in this one (named
-        // by the joint whose own fault it is).
-        let mut arm_fault = None;
-        if arm {
-            let own = |j: &JointLoop| {
-                j.monitor()
-                    .fault()
-                    .is_some_and(|f| !matches!(f, Fault::Arm(_)))
-            };
-            arm_fault = self.joints.iter().position(own).or_else(|| {
-                self.joints
-                    .iter()
-                    .position(|j| j.monitor().state() == DaemonState::Fault)
-            });
-        }
+        // After the resets: the arm's fault as they left it (none once
+        // the arm is reset as one).
+        let mut arm_fault = self.arm_fault();
         let mut worst = DaemonState::Running;
         control.ticks.fetch_add(1, Ordering::AcqRel);
         let now = Some(std::time::SystemTime::now());
@@ -1291,6 +1318,73 @@ mod tests {
             .filter(|e| matches!(e, LoopEvent::ResetDone { .. }))
             .count();
         assert_eq!(done, 2, "{events:?}");
+    }
+
+    #[test]
+    fn an_arm_fault_reaches_every_joint_before_a_reset_of_the_next_cycle_is_weighed() {
+        // A torque-side fault (joint 1's torque rate, torque_rate_max =
+        // 1000 Nm/s, its joint moved 1 mrad in a period) leaves every
+        // input healthy; SIGUSR1 the next cycle. Joint 0 takes the arm's
+        // fault (code 20) before the reset is weighed, so the reset is the
+        // arm's: both are reset, joint 0 restarting at rest, never
+        // running on through joint 1's fault.
+        let (a, mut b, _) = two_joints();
+        b.safety.torque_rate_max = 1000.0;
+        let joints = vec![JointLoop::new(&a, 0.001), JointLoop::new(&b, 0.001)];
+        let records = ArrayQueue::new(256);
+        let mut l = BusLoop::new(Scripted(VecDeque::new()), joints, &records);
+        let control = Control::default();
+        let mut k = 0u64;
+        let mut cycle = |l: &mut BusLoop<'_, Scripted>, qb: f64, reset: bool| {
+            k += 1;
+            for (j, layouts, q) in [(0, a.layouts, 0.0), (1, b.layouts, qb)] {
+                for f in [force(&layouts, k, 0.0), encoder(&layouts, k, q)] {
+                    l.joints[j].accept(&f.unwrap(), None).unwrap();
+                }
+            }
+            control.reset.store(reset, Ordering::Release);
+            l.cycle_from(None, false, u64::MAX, false, &control, None)
+                .unwrap();
+            let events: Vec<LoopEvent> = std::iter::from_fn(|| control.events.pop()).collect();
+            let states: Vec<DaemonState> = l.joints.iter().map(|j| j.monitor().state()).collect();
+            (states, events)
+        };
+        for _ in 0..3 {
+            cycle(&mut l, 0.0, false);
+        }
+        let (states, _) = cycle(&mut l, 0.001, false);
+        assert_eq!(states, [DaemonState::Running, DaemonState::Fault]);
+        assert!(matches!(
+            l.joints[1].monitor().fault(),
+            Some(Fault::TorqueRate(_))
+        ));
+        while records.pop().is_some() {}
+        let (states, events) = cycle(&mut l, 0.001, true);
+        assert!(
+            events.iter().any(|e| matches!(
+                e,
+                LoopEvent::Fault {
+                    joint: 0,
+                    fault: Fault::Arm(1),
+                    ..
+                }
+            )),
+            "{events:?}"
+        );
+        let done = events
+            .iter()
+            .filter(|e| matches!(e, LoopEvent::ResetDone { .. }))
+            .count();
+        assert_eq!(done, 2, "{events:?}");
+        assert!(
+            states.iter().all(|s| *s != DaemonState::Fault),
+            "{states:?}"
+        );
+        // Joint 0 restarted at rest: nothing pushes, no torque.
+        let r0: Vec<Record> = std::iter::from_fn(|| records.pop())
+            .filter(|r| r.joint == 0)
+            .collect();
+        assert!(r0.iter().all(|r| r.tau == 0.0), "{r0:?}");
     }
 
     #[test]
