@@ -847,6 +847,11 @@ impl<'a, B: Bus> BusLoop<'a, B> {
                 if !has(asked, i) {
                     continue;
                 }
+                // The tare after the reset follows the rule of every tare,
+                // whatever `reset_with_force` lets the reset do: a soft
+                // start enables under a hand, it does not make the hand the
+                // sensor's zero.
+                let tare = j.monitor().tare_force();
                 let result = match blocked {
                     Some(b) if arm && b != i && j.monitor().may_reset().is_ok() => {
                         Err(ResetRefused::Arm(b))
@@ -856,8 +861,19 @@ impl<'a, B: Bus> BusLoop<'a, B> {
                 if result.is_ok() {
                     // A device taken down on the fault is brought up again
                     // (its start frames; the watched messages say when it
-                    // is: the joint waits in Starting), and a sensor tared.
-                    let _ = send_all(&mut self.bus, j.at_start().chain(j.tare()));
+                    // is: the joint waits in Starting), and a sensor tared
+                    // if the force allows.
+                    let tares = j.tare().filter(|_| tare.is_ok());
+                    let _ = send_all(&mut self.bus, j.at_start().chain(tares));
+                    if let Err(refused) = tare
+                        && j.tare().next().is_some()
+                    {
+                        let _ = control.events.push(LoopEvent::Tare {
+                            joint: i,
+                            cycle: n,
+                            refused: Some(refused),
+                        });
+                    }
                 }
                 let event = match result {
                     Ok(()) => LoopEvent::ResetDone { joint: i, by },
@@ -1513,6 +1529,79 @@ mod tests {
             .collect();
         let got: Vec<f64> = sent.iter().map(|(_, t)| t.q_x).collect();
         assert_eq!(got, want);
+    }
+
+    #[test]
+    fn a_reset_tares_only_under_the_force_rule_of_every_tare() {
+        // reset_with_force = "soft_start": a reset under a 5 Nm hand is
+        // taken (the force is ramped in), but its tare frames do not go
+        // out: the hand would become the sensor's zero. With the hand off
+        // (|f| <= tare_force_max, 0.2 Nm here) the next reset tares.
+        let root = Path::new(env!("CARGO_MANIFEST_DIR"));
+        let text = std::fs::read_to_string(root.join("config/vcan.toml"))
+            .unwrap()
+            .replacen(
+                "reset_with_force = \"refuse\"",
+                "reset_with_force = \"soft_start\"\nsoft_start_s = 0.05",
+                1,
+            );
+        let text = format!("{text}\n[[sensor.commands.tare]]\nid = 0x2F0\ndata = [1, 2]\n");
+        let cfg = RawDaemon::parse(&text).unwrap().validate(root).unwrap();
+        let a = cfg.joints[0].clone();
+        let (daemon, mut other) = crate::bus::loopback();
+        let records = ArrayQueue::new(256);
+        let mut l = BusLoop::new(daemon, vec![JointLoop::new(&a, cfg.period_s)], &records);
+        let control = Control::default();
+        let tare = FrameId::standard(0x2F0);
+        let mut k = 0u64;
+        let mut cycle = |l: &mut BusLoop<'_, _>, (q, f): (f64, f64), reset: bool| {
+            k += 1;
+            for fr in [force(&a.layouts, k, f), encoder(&a.layouts, k, q)] {
+                l.joints[0].accept(&fr.unwrap(), None).unwrap();
+            }
+            control.reset.store(reset, Ordering::Release);
+            l.cycle_from(None, false, u64::MAX, false, &control, None)
+                .unwrap();
+            let mut tares = 0;
+            while let Ok(Some(Event::Frame(f, _))) = other.recv(Duration::ZERO) {
+                tares += usize::from(f.id == tare);
+            }
+            let events: Vec<LoopEvent> = std::iter::from_fn(|| control.events.pop()).collect();
+            (tares, events)
+        };
+        for _ in 0..3 {
+            cycle(&mut l, (0.0, 0.0), false);
+        }
+        cycle(&mut l, (10.0, 0.0), false);
+        assert_eq!(l.joints[0].monitor().state(), DaemonState::Fault);
+        cycle(&mut l, (0.0, 5.0), false);
+        cycle(&mut l, (0.0, 5.0), false);
+        let (tares, events) = cycle(&mut l, (0.0, 5.0), true);
+        assert!(
+            events
+                .iter()
+                .any(|e| matches!(e, LoopEvent::ResetDone { joint: 0, .. })),
+            "{events:?}"
+        );
+        assert_eq!(tares, 0, "tared under a 5 Nm hand");
+        assert!(
+            events.iter().any(|e| matches!(
+                e,
+                LoopEvent::Tare {
+                    joint: 0,
+                    refused: Some(TareRefused::ForceActing { force_nm, .. }),
+                    ..
+                } if *force_nm == 5.0
+            )),
+            "{events:?}"
+        );
+        // Faulted again, the hand off: the reset tares.
+        cycle(&mut l, (10.0, 0.0), false);
+        assert_eq!(l.joints[0].monitor().state(), DaemonState::Fault);
+        cycle(&mut l, (0.0, 0.0), false);
+        cycle(&mut l, (0.0, 0.0), false);
+        let (tares, events) = cycle(&mut l, (0.0, 0.0), true);
+        assert_eq!(tares, 1, "{events:?}");
     }
 
     #[test]

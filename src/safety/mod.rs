@@ -190,6 +190,23 @@ impl fmt::Display for TareRefused {
     }
 }
 
+/// The force rule of every tare (on request, after a reset, at the
+/// start): a fresh force sample, `force_nm` (`None` when there is none
+/// fresh), with |f| ≤ `max_nm` (`safety.tare_force_max`). A tare makes
+/// whatever force acts the sensor's zero, so a hand on it would become
+/// the zero and the joint push once the hand is gone: the bound is the
+/// most such an error can be. A NaN force allows none.
+pub fn tare_force(force_nm: Option<f64>, max_nm: f64) -> Result<(), TareRefused> {
+    match force_nm {
+        None => Err(TareRefused::ForceStale),
+        Some(f) if f.abs() <= max_nm => Ok(()),
+        Some(f) => Err(TareRefused::ForceActing {
+            force_nm: f.abs(),
+            max_nm,
+        }),
+    }
+}
+
 /// Why a joint came up latched ([`Fault::Start`]).
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 pub enum StartLatch {
@@ -852,9 +869,8 @@ impl Monitor {
     }
 
     /// Whether the sensor may be tared on request: only with the joint
-    /// faulted and its torque at zero, and only while a fresh force of at
-    /// most `tare_force_max` acts (what a tare makes the zero, so the
-    /// error it can leave is bounded by it).
+    /// faulted and its torque at zero, and only while the force allows it
+    /// ([`Self::tare_force`]).
     pub fn may_tare(&self) -> Result<(), TareRefused> {
         if self.state != DaemonState::Fault {
             return Err(TareRefused::NotFaulted);
@@ -862,20 +878,19 @@ impl Monitor {
         if self.last_torque != 0.0 {
             return Err(TareRefused::TorqueOn);
         }
-        if self
+        self.tare_force()
+    }
+
+    /// Whether the force allows a tare, on request or after an accepted
+    /// reset: [`tare_force`] on the last force sample if it is fresh.
+    pub fn tare_force(&self) -> Result<(), TareRefused> {
+        let fresh = self
             .force_age
-            .is_none_or(|a| a > self.limits.force_stale_cycles)
-        {
-            return Err(TareRefused::ForceStale);
-        }
-        match self.last_force {
-            Some(f) if f.abs() > self.limits.tare_force_max => Err(TareRefused::ForceActing {
-                force_nm: f.abs(),
-                max_nm: self.limits.tare_force_max,
-            }),
-            None => Err(TareRefused::ForceStale),
-            Some(_) => Ok(()),
-        }
+            .is_some_and(|a| a <= self.limits.force_stale_cycles);
+        tare_force(
+            self.last_force.filter(|_| fresh),
+            self.limits.tare_force_max,
+        )
     }
 
     /// Shutdown: zero torque from now on, whatever happens.
