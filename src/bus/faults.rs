@@ -93,7 +93,7 @@ impl<B: Bus> Bus for FaultInjector<B> {
             }
         }
         for (_, calls) in self.held.iter_mut().flatten() {
-            *calls -= 1;
+            *calls = calls.saturating_sub(1);
         }
         let event = self.inner.recv(timeout)?;
         let Some(Event::Frame(frame, at)) = event else {
@@ -107,11 +107,12 @@ impl<B: Bus> Bus for FaultInjector<B> {
         if self.chance(f.corrupt) {
             let len = frame.payload().len();
             if len > 0 && self.rng.random_bool(0.5) {
-                frame = Frame::new(frame.id, &frame.payload()[..len - 1]).unwrap_or(frame);
+                let shorter = len.saturating_sub(1);
+                frame = Frame::new(frame.id, &frame.payload()[..shorter]).unwrap_or(frame);
             } else if len > 0 {
                 let mut bytes = [0u8; crate::wire::MAX_PAYLOAD];
                 bytes[..len].copy_from_slice(frame.payload());
-                let bit = self.rng.random_range(0..len * 8);
+                let bit = self.rng.random_range(0..len.saturating_mul(8));
                 bytes[bit / 8] ^= 1 << (bit % 8);
                 frame = Frame::new(frame.id, &bytes[..len]).unwrap_or(frame);
             }

@@ -6,6 +6,8 @@
 //! controller's error frames come out as typed [`BusFault`]s, not as data.
 //! Errors map onto a small [`ErrorKind`]: retry next cycle, or fatal.
 
+#![warn(clippy::arithmetic_side_effects)]
+
 mod faults;
 mod loopback;
 mod socketcan;

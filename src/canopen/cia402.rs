@@ -24,6 +24,8 @@
 //! a word. So does a drive that stays in a fault while the daemon wants
 //! it enabled.
 
+#![warn(clippy::arithmetic_side_effects)]
+
 /// The drive's state, from the statusword (CiA 402-2 table 30).
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 pub enum PowerState {
@@ -507,7 +509,7 @@ mod tests {
                 if left == 0 {
                     (self.state, self.pending) = (n, None);
                 } else {
-                    self.pending = Some((n, left - 1));
+                    self.pending = Some((n, left.saturating_sub(1)));
                 }
             }
             sw(self.state)

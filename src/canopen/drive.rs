@@ -12,6 +12,8 @@
 //! through the joint's status masks (`drive.status_*`: the warning bit 7
 //! by default, bit 12 "follows the command value" where required).
 
+#![warn(clippy::arithmetic_side_effects)]
+
 use super::cia402::{DriveFault, PowerMachine, Stop};
 use super::startup::DriveSetup;
 use super::{Emergency, NmtState, heartbeat};

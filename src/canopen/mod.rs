@@ -79,7 +79,7 @@ impl NodeId {
     }
 
     fn cob(self, base: u32) -> FrameId {
-        FrameId::standard(base + u32::from(self.0))
+        FrameId::standard(base.saturating_add(u32::from(self.0)))
     }
 
     /// Its emergency messages (0x080 + node).
@@ -89,12 +89,12 @@ impl NodeId {
 
     /// Its transmit PDO `k` (1 ..= 4): 0x180, 0x280, 0x380, 0x480 + node.
     pub fn tpdo(self, k: Pdo) -> FrameId {
-        self.cob(0x080 + 0x100 * u32::from(k.0))
+        self.cob(u32::from(k.0).saturating_mul(0x100).saturating_add(0x080))
     }
 
     /// Its receive PDO `k` (1 ..= 4): 0x200, 0x300, 0x400, 0x500 + node.
     pub fn rpdo(self, k: Pdo) -> FrameId {
-        self.cob(0x100 + 0x100 * u32::from(k.0))
+        self.cob(u32::from(k.0).saturating_mul(0x100).saturating_add(0x100))
     }
 
     /// Its SDO replies (server → client, 0x580 + node).
@@ -137,12 +137,14 @@ impl Pdo {
     /// Its communication parameter object: 0x1400 (receive) or 0x1800
     /// (transmit) + k − 1.
     pub fn communication(self, transmit: bool) -> u16 {
-        (if transmit { 0x1800 } else { 0x1400 }) + u16::from(self.0 - 1)
+        let base: u16 = if transmit { 0x1800 } else { 0x1400 };
+        base.saturating_add(u16::from(self.0.saturating_sub(1)))
     }
 
     /// Its mapping object: 0x1600 (receive) or 0x1A00 (transmit) + k − 1.
     pub fn mapping(self, transmit: bool) -> u16 {
-        (if transmit { 0x1A00 } else { 0x1600 }) + u16::from(self.0 - 1)
+        let base: u16 = if transmit { 0x1A00 } else { 0x1600 };
+        base.saturating_add(u16::from(self.0.saturating_sub(1)))
     }
 }
 
@@ -180,7 +182,7 @@ impl SyncProducer {
         self.count = if self.count >= self.overflow {
             1
         } else {
-            self.count + 1
+            self.count.saturating_add(1)
         };
         Frame::fixed(self.id, [self.count])
     }

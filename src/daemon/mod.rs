@@ -8,6 +8,11 @@
 //! if the monitor allows it, the monitor checks the torque, and the torque
 //! command and status frames come out with a [`Record`] for telemetry.
 //! No allocation, no clock, no I/O: the runner owns those.
+//!
+//! No integer arithmetic that can overflow, wrap or panic on a counter
+//! or a cycle number (the lint below keeps it so, here and in the
+//! runner): checked, saturating or wider.
+#![warn(clippy::arithmetic_side_effects)]
 
 pub mod rt;
 pub mod run;
@@ -73,22 +78,38 @@ struct Refusals {
 }
 
 impl Refusals {
+    /// The ring's size.
+    const RING: usize = REFUSED_MAX as usize;
+
     fn push(&mut self, cycle: u64, id: FrameId, reason: Refusal) {
-        self.at[self.next] = cycle;
-        self.next = (self.next + 1) % self.at.len();
-        self.n = (self.n + 1).min(self.at.len());
+        if let Some(slot) = self.at.get_mut(self.next) {
+            *slot = cycle;
+        }
+        self.next = self
+            .next
+            .checked_add(1)
+            .filter(|&next| next < Self::RING)
+            .unwrap_or(0);
+        self.n = self.n.saturating_add(1).min(Self::RING);
         self.last = Some((id, reason));
     }
 
     /// Whether the latest `max` refusals all fall within the last
     /// `window` cycles before `now`.
     fn tripped(&self, now: u64, max: u32, window: u32) -> bool {
-        let max = (max as usize).clamp(1, self.at.len());
+        let max = (max as usize).clamp(1, Self::RING);
         if self.n < max {
             return false;
         }
-        let oldest = self.at[(self.next + self.at.len() - max) % self.at.len()];
-        now.saturating_sub(oldest) < u64::from(window)
+        // The max-th latest: `max` slots back from the next, round the
+        // ring.
+        let oldest = self
+            .next
+            .checked_sub(max)
+            .or_else(|| self.next.checked_add(Self::RING)?.checked_sub(max))
+            .and_then(|i| self.at.get(i));
+        // (Always there: a ring that had lost it would fault, not pass.)
+        oldest.is_none_or(|&oldest| now.saturating_sub(oldest) < u64::from(window))
     }
 }
 
@@ -342,7 +363,7 @@ impl JointLoop {
             .zip(self.asked.iter().zip(&self.unanswered_max))
         {
             if asked {
-                *n = (*n + 1).min(max);
+                *n = n.saturating_add(1).min(max);
             }
         }
     }
@@ -368,7 +389,7 @@ impl JointLoop {
     /// answered one ([`Self::answers`]).
     fn answered(&mut self, input: usize, answers: bool) {
         if answers {
-            self.unanswered[input] -= 1;
+            self.unanswered[input] = self.unanswered[input].saturating_sub(1);
         }
     }
 
@@ -416,7 +437,10 @@ impl JointLoop {
         match k {
             0 => Some(("drive status", self.monitor.drive_warnings())),
             1 => Some(("sensor status", self.monitor.sensor_warnings())),
-            _ => self.watches.get(k - 2).map(|w| (w.name, w.warnings())),
+            _ => k
+                .checked_sub(2)
+                .and_then(|w| self.watches.get(w))
+                .map(|w| (w.name, w.warnings())),
         }
     }
 
@@ -449,7 +473,7 @@ impl JointLoop {
         if let Err(e) = r {
             let reason = match e {
                 WireError::WrongLength { .. } => {
-                    self.refused.length += 1;
+                    self.refused.length = self.refused.length.saturating_add(1);
                     Refusal::Length
                 }
                 WireError::Repeated { .. }
@@ -457,19 +481,19 @@ impl JointLoop {
                 | WireError::Jump { .. }
                 | WireError::Unmatched { .. }
                 | WireError::Unpaired { .. } => {
-                    self.refused.counter += 1;
+                    self.refused.counter = self.refused.counter.saturating_add(1);
                     Refusal::Counter
                 }
                 WireError::Unasked { .. } => {
-                    self.refused.counter += 1;
+                    self.refused.counter = self.refused.counter.saturating_add(1);
                     Refusal::Unasked
                 }
                 WireError::NonFinite { .. } | WireError::OutOfRange { .. } => {
-                    self.refused.value += 1;
+                    self.refused.value = self.refused.value.saturating_add(1);
                     Refusal::Value
                 }
                 WireError::Crc { .. } => {
-                    self.refused.crc += 1;
+                    self.refused.crc = self.refused.crc.saturating_add(1);
                     Refusal::Crc
                 }
                 // Not a refusal: another id, or the first frames of a new
@@ -520,11 +544,11 @@ impl JointLoop {
         } else if frame.id == l.encoder.msg.id {
             let s = l.encoder.decode(frame)?;
             let answers = self.answers(0, frame.id)?;
-            let mut periods = 1;
+            let mut periods = 1u64;
             if let (Some(c), Some(sig)) = (s.counter, l.encoder.counter) {
                 let lost = self.encoder_seq.accept(frame.id, c, sig.length)?;
-                self.refused.lost += lost;
-                periods += lost;
+                self.refused.lost = self.refused.lost.saturating_add(lost);
+                periods = periods.saturating_add(lost);
             }
             self.answered(0, answers);
             // Two samples in one cycle: the newer counts, the periods add
@@ -546,7 +570,8 @@ impl JointLoop {
             let counter = l.force.a.counter.or(l.force.b.and_then(|b| b.counter));
             let bits = counter.map_or(8, |c| c.length);
             if let Some(c) = s.counter {
-                self.refused.lost += self.force_seq.accept(frame.id, c, bits)?;
+                let lost = self.force_seq.accept(frame.id, c, bits)?;
+                self.refused.lost = self.refused.lost.saturating_add(lost);
             }
             self.answered(1, answers);
             self.fresh_force = Some(s);
@@ -801,7 +826,7 @@ impl JointLoop {
         let mut diag = None;
         if !step {
             // A watchdog tick: the controller keeps its state.
-            self.missed += 1;
+            self.missed = self.missed.saturating_add(1);
         } else if self.monitor.may_step() {
             // A soft start ramps the force in from zero: whatever pushes
             // at a start or a reset, the torque starts at zero.
@@ -1035,7 +1060,7 @@ mod tests {
             let edge = cw & 0x80 != 0 && last & 0x80 == 0;
             state = crate::sim::cia402::next_state(state, cw, edge).unwrap_or(state);
             last = cw;
-            k += 1;
+            k = k.saturating_add(1);
         }
         k
     }

@@ -361,11 +361,11 @@ impl<'a, B: Bus> BusLoop<'a, B> {
             .iter()
             .map(JointLoop::refused)
             .fold(Refused::default(), |a, r| Refused {
-                length: a.length + r.length,
-                counter: a.counter + r.counter,
-                value: a.value + r.value,
-                crc: a.crc + r.crc,
-                lost: a.lost + r.lost,
+                length: a.length.saturating_add(r.length),
+                counter: a.counter.saturating_add(r.counter),
+                value: a.value.saturating_add(r.value),
+                crc: a.crc.saturating_add(r.crc),
+                lost: a.lost.saturating_add(r.lost),
             })
     }
 
@@ -437,7 +437,7 @@ impl<'a, B: Bus> BusLoop<'a, B> {
                 let any = triggered.iter().any(|&t| t);
                 let behind = any && self.drain(trigger, &mut triggered, &mut bus_fault);
                 if !all {
-                    self.stats.silent_cycles += 1;
+                    self.stats.silent_cycles = self.stats.silent_cycles.saturating_add(1);
                 }
                 let fault = bus_fault.take().or(self.pending.take());
                 let since = all.then_some(trigger_at);
@@ -473,7 +473,7 @@ impl<'a, B: Bus> BusLoop<'a, B> {
         };
         self.sync = sync;
         let stop = &control.stop;
-        let mut tick = now() + period;
+        let mut tick = now().saturating_add(period);
         let mut missed_ticks = 0u64;
         while !stop.load(Ordering::Relaxed) && max_cycles.is_none_or(|m| self.stats.cycles < m) {
             let _ = clock_nanosleep(
@@ -516,7 +516,7 @@ impl<'a, B: Bus> BusLoop<'a, B> {
             let asked = Instant::now();
             let mut answered_at = None;
             loop {
-                let left = (tick + sample_deadline).saturating_sub(now());
+                let left = tick.saturating_add(sample_deadline).saturating_sub(now());
                 if left.is_zero() || triggered.iter().all(|&t| t) {
                     break;
                 }
@@ -537,7 +537,7 @@ impl<'a, B: Bus> BusLoop<'a, B> {
             self.await_answers(&mut triggered);
             let all = triggered.iter().all(|&t| t);
             if !all {
-                self.stats.silent_cycles += 1;
+                self.stats.silent_cycles = self.stats.silent_cycles.saturating_add(1);
             }
             // A CiA 402 drive's joint steps on the TPDO answering the SYNC:
             // without it in time its cycle is a missed deadline and does
@@ -568,12 +568,12 @@ impl<'a, B: Bus> BusLoop<'a, B> {
                 t.turnaround_ns.saturating_record(ns(at.elapsed()));
             }
             triggered.iter_mut().for_each(|t| *t = false);
-            tick += period;
+            tick = tick.saturating_add(period);
             missed_ticks = 0;
-            while now() > tick + sample_deadline {
-                tick += period;
-                missed_ticks += 1;
-                self.stats.missed_ticks += 1;
+            while now() > tick.saturating_add(sample_deadline) {
+                tick = tick.saturating_add(period);
+                missed_ticks = missed_ticks.saturating_add(1);
+                self.stats.missed_ticks = self.stats.missed_ticks.saturating_add(1);
             }
         }
         self.finish(control)
@@ -654,11 +654,11 @@ impl<'a, B: Bus> BusLoop<'a, B> {
     /// [`REOPEN_EVERY`].
     fn bus_down(&mut self) {
         self.pending = Some(BusFault::Down);
-        self.stats.bus_errors += 1;
+        self.stats.bus_errors = self.stats.bus_errors.saturating_add(1);
         if self.last_reopen.is_none_or(|t| t.elapsed() >= REOPEN_EVERY) {
             self.last_reopen = Some(Instant::now());
             if self.bus.reopen().is_ok() {
-                self.stats.reopened += 1;
+                self.stats.reopened = self.stats.reopened.saturating_add(1);
             }
         }
     }
@@ -738,13 +738,13 @@ impl<'a, B: Bus> BusLoop<'a, B> {
                     mine |= accepted != Ok(Accepted::NotMine);
                 }
                 if !mine {
-                    self.stats.foreign_frames += 1;
+                    self.stats.foreign_frames = self.stats.foreign_frames.saturating_add(1);
                 }
             }
             Some(Event::Fault(b)) => *bus_fault = Some(b),
             None => {}
         }
-        self.stats.superseded += u64::from(superseded);
+        self.stats.superseded = self.stats.superseded.saturating_add(u64::from(superseded));
         superseded
     }
 
@@ -907,7 +907,7 @@ impl<'a, B: Bus> BusLoop<'a, B> {
                 if let Some((from, bits)) = j.warnings(k)
                     && bits & !was != 0
                 {
-                    self.stats.warnings += 1;
+                    self.stats.warnings = self.stats.warnings.saturating_add(1);
                     let _ = control.events.push(LoopEvent::Warning {
                         joint: i,
                         from,
@@ -966,7 +966,7 @@ impl<'a, B: Bus> BusLoop<'a, B> {
                 match self.bus.send(frame) {
                     Ok(()) => {}
                     Err(e) if e.kind() == ErrorKind::Retry => {
-                        self.stats.send_retries += 1;
+                        self.stats.send_retries = self.stats.send_retries.saturating_add(1);
                         self.pending = self.pending.or(Some(BusFault::NoBuffers));
                     }
                     Err(_) => fatal = true,
@@ -982,7 +982,7 @@ impl<'a, B: Bus> BusLoop<'a, B> {
             // A watchdog tick has no record, unless the joint's state
             // changed in it (a fault after silence): that one is kept.
             if (step || after != before) && self.records.push(record).is_err() {
-                self.stats.dropped_records += 1;
+                self.stats.dropped_records = self.stats.dropped_records.saturating_add(1);
             }
         }
         // After the cycle: what a tare is weighed by is this cycle's
@@ -995,7 +995,7 @@ impl<'a, B: Bus> BusLoop<'a, B> {
             }
             return Ok(());
         }
-        self.stats.cycles += 1;
+        self.stats.cycles = self.stats.cycles.saturating_add(1);
         if self.stats.cycles.is_multiple_of(STATS_EVERY) {
             let h = &self.timing.latency_ns;
             let us = |q: f64| h.value_at_quantile(q) as f64 / 1e3;
@@ -1147,7 +1147,7 @@ mod tests {
         let a = cfg.joints[0].clone();
         let mut b = a.clone();
         b.layouts
-            .each_message(|m| m.id = FrameId::standard(m.id.id + 0x20));
+            .each_message(|m| m.id = FrameId::standard(m.id.id.saturating_add(0x20)));
         let joints = vec![
             JointLoop::new(&a, cfg.period_s),
             JointLoop::new(&b, cfg.period_s),

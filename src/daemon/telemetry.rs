@@ -60,14 +60,14 @@ pub fn drain(
 ) -> Result<u64, csv::Error> {
     let mut w = csv::Writer::from_writer(out);
     w.write_record(HEADER)?;
-    let mut n = 0;
+    let mut n = 0u64;
     loop {
         let finished = done.load(Ordering::Acquire);
         let mut got = false;
         while let Some(r) = queue.pop() {
             w.serialize(row(&r, period_s, names))?;
             each(&r);
-            n += 1;
+            n = n.saturating_add(1);
             got = true;
         }
         if finished && !got {

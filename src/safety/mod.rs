@@ -14,6 +14,8 @@
 //!
 //! No I/O, no clock (time is the cycle count), no allocation.
 
+#![warn(clippy::arithmetic_side_effects)]
+
 pub mod watch;
 
 use crate::config::daemon::{FaultReaction, ForceAtReset, Safety};
