@@ -749,7 +749,8 @@ impl Monitor {
     /// bound.
     fn hands_off(&self) -> Result<(), ResetRefused> {
         match (self.limits.force_at_reset, self.last_force) {
-            (ForceAtReset::Refuse(max_nm), Some(f)) if f.abs() > max_nm => {
+            // (A NaN force is no hands-off either.)
+            (ForceAtReset::Refuse(max_nm), Some(f)) if !(f.abs() <= max_nm) => {
                 Err(ResetRefused::ForceActing {
                     force_nm: f.abs(),
                     max_nm,
@@ -1367,6 +1368,41 @@ mod tests {
             assert_eq!((c.torque_nm, c.enable), (0.0, false));
         }
         assert_eq!(m.fault_cycles, u32::MAX);
+    }
+
+    #[test]
+    fn the_tare_rule_wants_a_fresh_known_small_force() {
+        assert_eq!(tare_force(Some(0.2), 0.2), Ok(()));
+        assert_eq!(tare_force(None, 0.2), Err(TareRefused::ForceStale));
+        assert_eq!(
+            tare_force(Some(-5.0), 0.2),
+            Err(TareRefused::ForceActing {
+                force_nm: 5.0,
+                max_nm: 0.2
+            })
+        );
+        assert!(matches!(
+            tare_force(Some(f64::NAN), 0.2),
+            Err(TareRefused::ForceActing { .. })
+        ));
+        // The monitor's: the last force sample only while it is fresh.
+        let mut m = running();
+        assert_eq!(m.tare_force(), Ok(()));
+        for _ in 0..4 {
+            m.observe(Some((&enc(0.0), None)), None, false, None, None);
+        }
+        assert_eq!(m.tare_force(), Err(TareRefused::ForceStale));
+        m.observe(
+            Some((&enc(0.0), None)),
+            Some(&force(0.6)),
+            false,
+            None,
+            None,
+        );
+        assert!(matches!(
+            m.tare_force(),
+            Err(TareRefused::ForceActing { .. })
+        ));
     }
 
     #[test]
