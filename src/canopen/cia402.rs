@@ -212,7 +212,10 @@ enum Reset {
     /// Asked so many cycles ago: bit 7 clear while the drive is in Fault
     /// reaction active, then (once in Fault) set, held until the drive
     /// leaves Fault; `edge` once the word with bit 7 set went out.
-    Asked { cycles: u32, edge: bool },
+    Asked {
+        cycles: u32,
+        edge: bool,
+    },
 }
 
 /// The master's side of the power state machine. See the module doc.
@@ -377,9 +380,8 @@ impl PowerMachine {
             // while a reset is under way, its own time is what counts.
             let new = !self.in_fault;
             self.in_fault = true;
-            let stuck = self.goal == Goal::Enabled
-                && self.reset == Reset::Idle
-                && self.waited > self.limit;
+            let stuck =
+                self.goal == Goal::Enabled && self.reset == Reset::Idle && self.waited > self.limit;
             return new
                 .then_some(DriveFault::Faulted {
                     state: s,

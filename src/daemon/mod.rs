@@ -1130,10 +1130,7 @@ mod tests {
                 cia402_up(&mut j, &d, k);
                 assert_eq!(j.monitor().fault(), None);
             } else {
-                assert!(
-                    faulted_after.is_some_and(|n| n <= 500),
-                    "{faulted_after:?}"
-                );
+                assert!(faulted_after.is_some_and(|n| n <= 500), "{faulted_after:?}");
                 assert_eq!(j.monitor().fault().map(|f| f.code()), Some(18));
                 assert_ne!(j.reset(), Err(crate::safety::ResetRefused::NotFaulted));
             }

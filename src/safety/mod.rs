@@ -817,8 +817,8 @@ impl Monitor {
                 if left == 0.0 {
                     self.ramp_from = 0.0;
                 }
-                let t = (self.ramp_from * left)
-                    .clamp(self.limits.torque_min, self.limits.torque_max);
+                let t =
+                    (self.ramp_from * left).clamp(self.limits.torque_min, self.limits.torque_max);
                 Command {
                     torque_nm: t,
                     enable: t != 0.0,
