@@ -602,7 +602,9 @@ impl Monitor {
     /// between them, never less than one period, and never over a gap a
     /// counter claims: a frame sent right after a live one with a jump
     /// and a counter far ahead is a jump in one period. Without times,
-    /// over the cycles between them.
+    /// over the cycles between them. (The daemon bounds the kernel's
+    /// CLOCK_REALTIME times by the cycles that passed before they get
+    /// here: a wall clock step cannot make a jump look slow.)
     pub fn observe(
         &mut self,
         encoder: Option<(&EncoderSample, Option<f64>)>,
