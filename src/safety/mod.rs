@@ -751,13 +751,12 @@ impl Monitor {
     /// bound.
     fn hands_off(&self) -> Result<(), ResetRefused> {
         match (self.limits.force_at_reset, self.last_force) {
+            (ForceAtReset::Refuse(max_nm), Some(f)) if f.abs() <= max_nm => Ok(()),
             // (A NaN force is no hands-off either.)
-            (ForceAtReset::Refuse(max_nm), Some(f)) if !(f.abs() <= max_nm) => {
-                Err(ResetRefused::ForceActing {
-                    force_nm: f.abs(),
-                    max_nm,
-                })
-            }
+            (ForceAtReset::Refuse(max_nm), Some(f)) => Err(ResetRefused::ForceActing {
+                force_nm: f.abs(),
+                max_nm,
+            }),
             _ => Ok(()),
         }
     }
