@@ -441,7 +441,8 @@ impl<'a, B: Bus> BusLoop<'a, B> {
                 }
                 let fault = bus_fault.take().or(self.pending.take());
                 let since = all.then_some(trigger_at);
-                self.cycle_from(fault, behind, mask(&triggered), false, control, since)?;
+                self.cycle_from(fault, behind, mask(&triggered), false, control, since)
+                    .map_err(|e| self.ended_by(control, e))?;
                 triggered.iter_mut().for_each(|t| *t = false);
                 last_cycle = Instant::now();
             }
@@ -557,7 +558,8 @@ impl<'a, B: Bus> BusLoop<'a, B> {
                 true,
                 control,
                 since,
-            )?;
+            )
+            .map_err(|e| self.ended_by(control, e))?;
             // A sample queued before this SYNC went out answered an
             // earlier one, late: not this SYNC's answer.
             if let Some(at) = answered_at.filter(|&at| at >= asked) {
@@ -677,11 +679,22 @@ impl<'a, B: Bus> BusLoop<'a, B> {
         Ok(self.stats)
     }
 
+    /// A cycle that failed (a frame its layout could not encode) ends the
+    /// loop the orderly way all the same, before its error is returned:
+    /// every joint stopped, zero torque, `at_stop` ([`Self::finish`]).
+    fn ended_by(&mut self, control: &Control, e: RunError) -> RunError {
+        let _ = self.finish(control);
+        e
+    }
+
     /// Zero-torque frames with enable off for every joint, until each has
     /// sent its `safety.zero_repeat_cycles` counting `already` sent, their
-    /// counters advancing; best effort. Also the way out of a loop that
+    /// counters advancing; best effort (a joint whose frame cannot be
+    /// encoded does not keep the others' from going out: the first such
+    /// error is returned at the end). Also the way out of a loop that
     /// panicked: whatever broke, the drives get zero torque they accept.
     pub fn zeros(&mut self, already: u32) -> Result<(), RunError> {
+        let mut first = Ok(());
         let repeat = self
             .joints
             .iter()
@@ -690,7 +703,12 @@ impl<'a, B: Bus> BusLoop<'a, B> {
             .unwrap_or(1);
         for _ in already..repeat {
             for j in &mut self.joints {
-                let _ = self.bus.send(&j.zero_frame()?);
+                match j.zero_frame() {
+                    Ok(f) => {
+                        let _ = self.bus.send(&f);
+                    }
+                    Err(e) => first = first.and(Err(e.into())),
+                }
             }
             if let Some(sync) = &mut self.sync {
                 let _ = self.bus.send(&sync.frame());
@@ -703,7 +721,7 @@ impl<'a, B: Bus> BusLoop<'a, B> {
                 let _ = self.bus.send(f);
             }
         }
-        Ok(())
+        first
     }
 
     /// Hands one event to every joint; marks the joints whose `trigger`
