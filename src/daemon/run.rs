@@ -174,6 +174,14 @@ fn mask(flags: &[bool]) -> JointMask {
         .fold(0, |m, (i, _)| m | 1 << i)
 }
 
+/// The mask of joint `i` alone (none past [`MAX_JOINTS`]).
+fn bit(i: usize) -> JointMask {
+    u32::try_from(i)
+        .ok()
+        .and_then(|i| JointMask::from(1u8).checked_shl(i))
+        .unwrap_or(0)
+}
+
 /// Whether joint `i` is in `mask`.
 fn has(mask: JointMask, i: usize) -> bool {
     u32::try_from(i)
@@ -818,9 +826,12 @@ impl<'a, B: Bus> BusLoop<'a, B> {
             }
         }
         // Under "arm" a fault of the last cycle reaches every joint before
-        // a reset of this one is weighed: a reset asked at once resets the
-        // arm as one (or none of it), never the faulted joint alone while
-        // the others run on.
+        // a reset of this one is weighed: a reset asked at once is refused
+        // for the whole arm (it is reset as one) while a joint that took
+        // the fault only now has not sent it once: never the faulted joint
+        // reset alone while the others run on, nor a fault cleared before
+        // its status frame went out.
+        let mut latched: JointMask = 0;
         if let Some(first) = self.arm_fault() {
             for (i, j) in self.joints.iter_mut().enumerate() {
                 let before = j.monitor().state();
@@ -828,6 +839,7 @@ impl<'a, B: Bus> BusLoop<'a, B> {
                     continue;
                 }
                 j.latch(Fault::Arm(first));
+                latched |= bit(i);
                 let (q_s, f) = j.last_inputs();
                 let _ = control.events.push(LoopEvent::Fault {
                     joint: i,
@@ -855,11 +867,12 @@ impl<'a, B: Bus> BusLoop<'a, B> {
             } else {
                 framed
             };
-            let blocked = self.joints.iter().position(|j| {
-                !matches!(
-                    j.monitor().may_reset(),
-                    Ok(()) | Err(ResetRefused::NotFaulted)
-                )
+            let blocked = self.joints.iter().enumerate().position(|(i, j)| {
+                has(latched, i)
+                    || !matches!(
+                        j.monitor().may_reset(),
+                        Ok(()) | Err(ResetRefused::NotFaulted)
+                    )
             });
             for (i, j) in self.joints.iter_mut().enumerate() {
                 if !has(asked, i) {
@@ -871,6 +884,7 @@ impl<'a, B: Bus> BusLoop<'a, B> {
                 // sensor's zero.
                 let tare = j.monitor().tare_force();
                 let result = match blocked {
+                    _ if has(latched, i) => Err(ResetRefused::JustLatched),
                     Some(b) if arm && b != i && j.monitor().may_reset().is_ok() => {
                         Err(ResetRefused::Arm(b))
                     }
@@ -1359,9 +1373,8 @@ mod tests {
         // A torque-side fault (joint 1's torque rate, torque_rate_max =
         // 1000 Nm/s, its joint moved 1 mrad in a period) leaves every
         // input healthy; SIGUSR1 the next cycle. Joint 0 takes the arm's
-        // fault (code 20) before the reset is weighed, so the reset is the
-        // arm's: both are reset, joint 0 restarting at rest, never
-        // running on through joint 1's fault.
+        // fault (code 20) before the reset is weighed: it never runs on
+        // through joint 1's fault, and the reset is the arm's.
         let (a, mut b, _) = two_joints();
         b.safety.torque_rate_max = 1000.0;
         let joints = vec![JointLoop::new(&a, 0.001), JointLoop::new(&b, 0.001)];
@@ -1405,6 +1418,29 @@ mod tests {
             )),
             "{events:?}"
         );
+        // Joint 0's fault goes out once (zero torque, code 20), and the
+        // arm's reset waits for it: refused for both.
+        assert_eq!(states, [DaemonState::Fault; 2]);
+        let refused: Vec<(usize, ResetRefused)> = events
+            .iter()
+            .filter_map(|e| match e {
+                LoopEvent::ResetRefused { joint, why, .. } => Some((*joint, *why)),
+                _ => None,
+            })
+            .collect();
+        assert_eq!(
+            refused,
+            [(0, ResetRefused::JustLatched), (1, ResetRefused::Arm(0))]
+        );
+        let r0: Vec<Record> = std::iter::from_fn(|| records.pop())
+            .filter(|r| r.joint == 0)
+            .collect();
+        assert!(
+            !r0.is_empty() && r0.iter().all(|r| r.fault_code == 20 && r.tau == 0.0),
+            "{r0:?}"
+        );
+        // Asked again: the arm is reset as one.
+        let (states, events) = cycle(&mut l, 0.001, true);
         let done = events
             .iter()
             .filter(|e| matches!(e, LoopEvent::ResetDone { .. }))
@@ -1414,11 +1450,6 @@ mod tests {
             states.iter().all(|s| *s != DaemonState::Fault),
             "{states:?}"
         );
-        // Joint 0 restarted at rest: nothing pushes, no torque.
-        let r0: Vec<Record> = std::iter::from_fn(|| records.pop())
-            .filter(|r| r.joint == 0)
-            .collect();
-        assert!(r0.iter().all(|r| r.tau == 0.0), "{r0:?}");
     }
 
     #[test]

@@ -390,6 +390,10 @@ pub enum ResetRefused {
     Arm(usize),
     /// An input is still unhealthy.
     Unhealthy(Fault),
+    /// Its fault (the arm's, `realtime.fault_scope = "arm"`) latched in
+    /// this very cycle: it goes out once, zero torque and its code in the
+    /// status frame, before a reset can clear it.
+    JustLatched,
     /// A force acts on the sensor (`safety.reset_with_force = "refuse"`).
     ForceActing {
         /// |f| [Nm].
@@ -408,6 +412,10 @@ impl fmt::Display for ResetRefused {
                 "joint[{i}] cannot be reset yet, and the arm is reset as one"
             ),
             ResetRefused::Unhealthy(fault) => write!(f, "an input is still bad: {fault}"),
+            ResetRefused::JustLatched => write!(
+                f,
+                "the arm's fault reached it only in this cycle: it is sent once before a reset clears it"
+            ),
             ResetRefused::ForceActing { force_nm, max_nm } => write!(
                 f,
                 "hands off the sensor to reset: |f| = {force_nm} Nm > {max_nm} Nm"
