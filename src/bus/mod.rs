@@ -6,6 +6,8 @@
 //! controller's error frames come out as typed [`BusFault`]s, not as data.
 //! Errors map onto a small [`ErrorKind`]: retry next cycle, or fatal.
 
+#![warn(clippy::arithmetic_side_effects)]
+
 mod faults;
 mod loopback;
 mod socketcan;
@@ -24,7 +26,9 @@ use std::time::{Duration, SystemTime};
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 pub enum Event {
     /// A data frame, with the time the kernel received it (SocketCAN's
-    /// `SO_TIMESTAMPNS`; the send time on the loopback), if known.
+    /// `SO_TIMESTAMPNS`; the send time on the loopback), if known. It is
+    /// CLOCK_REALTIME, which may be stepped either way: the daemon bounds
+    /// every difference of these it decides on by the cycles that passed.
     Frame(Frame, Option<SystemTime>),
     /// The controller reported an error condition.
     Fault(BusFault),

@@ -8,6 +8,11 @@
 //! if the monitor allows it, the monitor checks the torque, and the torque
 //! command and status frames come out with a [`Record`] for telemetry.
 //! No allocation, no clock, no I/O: the runner owns those.
+//!
+//! No integer arithmetic that can overflow, wrap or panic on a counter
+//! or a cycle number (the lint below keeps it so, here and in the
+//! runner): checked, saturating or wider.
+#![warn(clippy::arithmetic_side_effects)]
 
 pub mod rt;
 pub mod run;
@@ -73,22 +78,84 @@ struct Refusals {
 }
 
 impl Refusals {
+    /// The ring's size.
+    const RING: usize = REFUSED_MAX as usize;
+
     fn push(&mut self, cycle: u64, id: FrameId, reason: Refusal) {
-        self.at[self.next] = cycle;
-        self.next = (self.next + 1) % self.at.len();
-        self.n = (self.n + 1).min(self.at.len());
+        if let Some(slot) = self.at.get_mut(self.next) {
+            *slot = cycle;
+        }
+        self.next = self
+            .next
+            .checked_add(1)
+            .filter(|&next| next < Self::RING)
+            .unwrap_or(0);
+        self.n = self.n.saturating_add(1).min(Self::RING);
         self.last = Some((id, reason));
     }
 
     /// Whether the latest `max` refusals all fall within the last
     /// `window` cycles before `now`.
     fn tripped(&self, now: u64, max: u32, window: u32) -> bool {
-        let max = (max as usize).clamp(1, self.at.len());
+        let max = (max as usize).clamp(1, Self::RING);
         if self.n < max {
             return false;
         }
-        let oldest = self.at[(self.next + self.at.len() - max) % self.at.len()];
-        now.saturating_sub(oldest) < u64::from(window)
+        // The max-th latest: `max` slots back from the next, round the
+        // ring.
+        let oldest = self
+            .next
+            .checked_sub(max)
+            .or_else(|| self.next.checked_add(Self::RING)?.checked_sub(max))
+            .and_then(|i| self.at.get(i));
+        // (Always there: a ring that had lost it would fault, not pass.)
+        oldest.is_none_or(|&oldest| now.saturating_sub(oldest) < u64::from(window))
+    }
+}
+
+/// When a sample came: the kernel's receive time (`SO_TIMESTAMPNS`, if
+/// the bus says) and the loop's tick count then. The kernel's times are
+/// CLOCK_REALTIME, which NTP or a hand may step either way at any moment,
+/// so a decision never rests on their difference alone: the ticks that
+/// passed bound it ([`Received::speed_s`], [`Received::age_s`]).
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+struct Received {
+    at: Option<SystemTime>,
+    /// [`JointLoop::ticks`] when it was accepted: the cycles run before it.
+    tick: u64,
+}
+
+impl Received {
+    /// The kernel's time from `self` to `later` [s]; a wall clock stepped
+    /// back reads 0.
+    fn kernel_s(&self, later: Option<SystemTime>) -> Option<f64> {
+        let (later, at) = later.zip(self.at)?;
+        Some(later.duration_since(at).map_or(0.0, |d| d.as_secs_f64()))
+    }
+
+    /// The time over which the jump from the sample of `self` to that of
+    /// `next` is taken [s]: the longer of the kernel's time between them
+    /// and `counter_s` (the periods the counter steps claim), but never
+    /// longer than the cycles between their arrivals could hold (each
+    /// came within the period before the cycle that took it), so that a
+    /// wall clock stepped forward (an NTP step of 10 s) cannot make a
+    /// jump look slow; `None` when neither time is known.
+    fn speed_s(&self, next: &Received, counter_s: Option<f64>, period_s: f64) -> Option<f64> {
+        let by_kernel = self.kernel_s(next.at);
+        let since = match (by_kernel, counter_s) {
+            (Some(k), Some(c)) => k.max(c),
+            (k, c) => k.or(c)?,
+        };
+        let cycles = next.tick.saturating_sub(self.tick).saturating_add(1);
+        Some(since.min(cycles as f64 * period_s))
+    }
+
+    /// Its age at tick `tick`, when the runner's clock says `now` [s]: the
+    /// kernel's, but at least the cycles that passed since, so that a wall
+    /// clock stepped back cannot make an old sample look new.
+    fn age_s(&self, now: Option<SystemTime>, tick: u64, period_s: f64) -> f64 {
+        let by_cycles = tick.saturating_sub(self.tick) as f64 * period_s;
+        self.kernel_s(now).map_or(by_cycles, |k| k.max(by_cycles))
     }
 }
 
@@ -161,14 +228,15 @@ pub struct JointLoop {
     encoder_seq: Sequence,
     force_seq: Sequence,
     force_asm: ForceAssembler,
-    /// The fresh encoder sample, when the kernel received it (if the bus
-    /// says), and the sample periods since the one the monitor saw
-    /// before, by the counter: each accepted step is at most
-    /// `frames.max_delta_counter`, so a forged counter cannot claim more.
-    fresh_encoder: Option<(EncoderSample, Option<SystemTime>, u64)>,
-    last_encoder_at: Option<SystemTime>,
-    /// When the kernel received the last whole force sample.
-    last_force_at: Option<SystemTime>,
+    /// The fresh encoder sample, when it came, and the sample periods
+    /// since the one the monitor saw before, by the counter: each
+    /// accepted step is at most `frames.max_delta_counter`, so a forged
+    /// counter cannot claim more.
+    fresh_encoder: Option<(EncoderSample, Received, u64)>,
+    /// When the encoder sample the monitor saw last came.
+    last_encoder: Option<Received>,
+    /// When the last whole force sample came.
+    last_force: Option<Received>,
     fresh_force: Option<ForceSample>,
     last_q: f64,
     last_f: f64,
@@ -230,8 +298,8 @@ impl JointLoop {
             force_seq: Sequence::new(joint.layouts.max_delta_counter),
             force_asm: ForceAssembler::default(),
             fresh_encoder: None,
-            last_encoder_at: None,
-            last_force_at: None,
+            last_encoder: None,
+            last_force: None,
             fresh_force: None,
             last_q: 0.0,
             last_f: 0.0,
@@ -295,7 +363,7 @@ impl JointLoop {
             .zip(self.asked.iter().zip(&self.unanswered_max))
         {
             if asked {
-                *n = (*n + 1).min(max);
+                *n = n.saturating_add(1).min(max);
             }
         }
     }
@@ -321,7 +389,7 @@ impl JointLoop {
     /// answered one ([`Self::answers`]).
     fn answered(&mut self, input: usize, answers: bool) {
         if answers {
-            self.unanswered[input] -= 1;
+            self.unanswered[input] = self.unanswered[input].saturating_sub(1);
         }
     }
 
@@ -369,7 +437,10 @@ impl JointLoop {
         match k {
             0 => Some(("drive status", self.monitor.drive_warnings())),
             1 => Some(("sensor status", self.monitor.sensor_warnings())),
-            _ => self.watches.get(k - 2).map(|w| (w.name, w.warnings())),
+            _ => k
+                .checked_sub(2)
+                .and_then(|w| self.watches.get(w))
+                .map(|w| (w.name, w.warnings())),
         }
     }
 
@@ -402,7 +473,7 @@ impl JointLoop {
         if let Err(e) = r {
             let reason = match e {
                 WireError::WrongLength { .. } => {
-                    self.refused.length += 1;
+                    self.refused.length = self.refused.length.saturating_add(1);
                     Refusal::Length
                 }
                 WireError::Repeated { .. }
@@ -410,19 +481,19 @@ impl JointLoop {
                 | WireError::Jump { .. }
                 | WireError::Unmatched { .. }
                 | WireError::Unpaired { .. } => {
-                    self.refused.counter += 1;
+                    self.refused.counter = self.refused.counter.saturating_add(1);
                     Refusal::Counter
                 }
                 WireError::Unasked { .. } => {
-                    self.refused.counter += 1;
+                    self.refused.counter = self.refused.counter.saturating_add(1);
                     Refusal::Unasked
                 }
                 WireError::NonFinite { .. } | WireError::OutOfRange { .. } => {
-                    self.refused.value += 1;
+                    self.refused.value = self.refused.value.saturating_add(1);
                     Refusal::Value
                 }
                 WireError::Crc { .. } => {
-                    self.refused.crc += 1;
+                    self.refused.crc = self.refused.crc.saturating_add(1);
                     Refusal::Crc
                 }
                 // Not a refusal: another id, or the first frames of a new
@@ -460,7 +531,11 @@ impl JointLoop {
                 DriveFrame::Sample(s) => {
                     // No counter: one period since the sample before.
                     let before = self.fresh_encoder.map_or(0, |(_, _, p)| p);
-                    self.fresh_encoder = Some((s, at, before + 1));
+                    let got = Received {
+                        at,
+                        tick: self.ticks,
+                    };
+                    self.fresh_encoder = Some((s, got, before.saturating_add(1)));
                     return Ok(Accepted::Encoder);
                 }
                 DriveFrame::Other => return Ok(Accepted::Other),
@@ -469,17 +544,21 @@ impl JointLoop {
         } else if frame.id == l.encoder.msg.id {
             let s = l.encoder.decode(frame)?;
             let answers = self.answers(0, frame.id)?;
-            let mut periods = 1;
+            let mut periods = 1u64;
             if let (Some(c), Some(sig)) = (s.counter, l.encoder.counter) {
                 let lost = self.encoder_seq.accept(frame.id, c, sig.length)?;
-                self.refused.lost += lost;
-                periods += lost;
+                self.refused.lost = self.refused.lost.saturating_add(lost);
+                periods = periods.saturating_add(lost);
             }
             self.answered(0, answers);
             // Two samples in one cycle: the newer counts, the periods add
             // up from the one the monitor saw before.
             let before = self.fresh_encoder.map_or(0, |(_, _, p)| p);
-            self.fresh_encoder = Some((s, at, before + periods));
+            let got = Received {
+                at,
+                tick: self.ticks,
+            };
+            self.fresh_encoder = Some((s, got, before.saturating_add(periods)));
             return Ok(Accepted::Encoder);
         }
         if l.force.ids().any(|id| id == frame.id) {
@@ -491,11 +570,15 @@ impl JointLoop {
             let counter = l.force.a.counter.or(l.force.b.and_then(|b| b.counter));
             let bits = counter.map_or(8, |c| c.length);
             if let Some(c) = s.counter {
-                self.refused.lost += self.force_seq.accept(frame.id, c, bits)?;
+                let lost = self.force_seq.accept(frame.id, c, bits)?;
+                self.refused.lost = self.refused.lost.saturating_add(lost);
             }
             self.answered(1, answers);
             self.fresh_force = Some(s);
-            self.last_force_at = at.or(self.last_force_at);
+            self.last_force = Some(Received {
+                at,
+                tick: self.ticks,
+            });
             return Ok(Accepted::Force);
         }
         if let Some(r) = l.reset
@@ -578,6 +661,11 @@ impl JointLoop {
         self.monitor.latch(fault);
     }
 
+    /// The last samples' q_s [rad] and f [Nm].
+    pub fn last_inputs(&self) -> (f64, f64) {
+        (self.last_q, self.last_f)
+    }
+
     /// The torque last sent [Nm].
     pub fn last_tau(&self) -> f64 {
         self.last_tau
@@ -597,6 +685,16 @@ impl JointLoop {
         match &self.drive {
             Some(d) => d.on_wire(torque_nm),
             None => self.layouts.torque.torque.on_wire(torque_nm),
+        }
+    }
+
+    /// The torque [Nm] the command frame carries for `cmd`: on the wire
+    /// ([`Self::on_wire`]); for a CiA 402 drive 0 unless the drive may be
+    /// given torque ([`Cia402::carries`]), a fault's ramp included.
+    fn carried(&self, cmd: crate::safety::Command) -> f64 {
+        match &self.drive {
+            Some(d) => d.carries(cmd.torque_nm, cmd.enable),
+            None => self.on_wire(cmd.torque_nm),
         }
     }
 
@@ -648,34 +746,33 @@ impl JointLoop {
                 r.tripped(self.ticks, s.refused_max, s.refused_window_cycles)
                     .then_some(Fault::InputInvalid { id, input, reason })
             });
-        self.ticks += 1;
+        let tick = self.ticks;
+        self.ticks = self.ticks.saturating_add(1);
         // The time the jump took: the kernel's between the samples, or the
         // sample periods the (bounded) counter steps account for, which
         // ever is longer: a burst of frames that arrived together still
         // took their periods, and a frame sent right after a live one
-        // took no more than its counter may claim.
+        // took no more than its counter may claim. Neither more than the
+        // cycles between them hold ([`Received::speed_s`]).
         let period_s = self.period_s;
-        let enc = enc.map(|(e, at, periods)| {
-            let by_kernel = at
-                .zip(self.last_encoder_at)
-                .map(|(now, before)| now.duration_since(before).map_or(0.0, |d| d.as_secs_f64()));
+        let enc = enc.map(|(e, got, periods)| {
             let by_counter = e.counter.map(|_| periods as f64 * period_s);
-            self.last_encoder_at = at.or(self.last_encoder_at);
-            let since = match (by_kernel, by_counter) {
-                (Some(k), Some(c)) => Some(k.max(c)),
-                (k, c) => k.or(c),
-            };
+            let since = self
+                .last_encoder
+                .and_then(|before| before.speed_s(&got, by_counter, period_s));
+            self.last_encoder = Some(got);
             (e, since)
         });
-        // Staleness by the kernel's clock, where configured: `now` is the
-        // runner's (the core reads no clock).
+        // Staleness in time, where configured: `now` is the runner's (the
+        // core reads no clock), the age at least the cycles since the
+        // sample ([`Received::age_s`]).
         let stale_for = [
-            (InputKind::Encoder, s.encoder_stale_s, self.last_encoder_at),
-            (InputKind::Force, s.force_stale_s, self.last_force_at),
+            (InputKind::Encoder, s.encoder_stale_s, self.last_encoder),
+            (InputKind::Force, s.force_stale_s, self.last_force),
         ]
         .into_iter()
-        .find_map(|(input, limit, at)| {
-            let age_s = now?.duration_since(at?).ok()?.as_secs_f64();
+        .find_map(|(input, limit, got)| {
+            let age_s = got?.age_s(now, tick, period_s);
             (age_s > limit?).then_some(Fault::StaleFor { input, age_s })
         });
         // The drive's own word on itself (CiA 402): its state machine, an
@@ -729,7 +826,7 @@ impl JointLoop {
         let mut diag = None;
         if !step {
             // A watchdog tick: the controller keeps its state.
-            self.missed += 1;
+            self.missed = self.missed.saturating_add(1);
         } else if self.monitor.may_step() {
             // A soft start ramps the force in from zero: whatever pushes
             // at a start or a reset, the torque starts at zero.
@@ -767,7 +864,7 @@ impl JointLoop {
         // decoder of the frame reads back: the controller's float rounded
         // to the signal's resolution and saturated at its raw range.
         let cmd = self.monitor.command(proposed.map(|t| self.on_wire(t)));
-        let sent = self.on_wire(cmd.torque_nm);
+        let sent = self.carried(cmd);
         self.last_tau = sent;
         let send = step
             || matches!(
@@ -812,6 +909,7 @@ impl JointLoop {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::canopen::drive::DriveConfig;
     use crate::config::RawDaemon;
     use std::path::Path;
 
@@ -892,6 +990,151 @@ mod tests {
             })
             .unwrap();
         [a, b.unwrap()]
+    }
+
+    /// config/cia402.toml's joint, its drive's fault reaction `reaction`.
+    fn cia402(reaction: &str) -> (JointLoop, DriveConfig) {
+        let root = Path::new(env!("CARGO_MANIFEST_DIR"));
+        let text = std::fs::read_to_string(root.join("config/cia402.toml")).unwrap();
+        let text = text.replacen("fault_reaction = \"zero\"", reaction, 1);
+        let cfg = RawDaemon::parse(&text).unwrap().validate(root).unwrap();
+        let d = cfg.joints[0].drive.unwrap();
+        (JointLoop::new(&cfg.joints[0], cfg.period_s), d)
+    }
+
+    /// One cycle `k` of a CiA 402 joint whose drive is in `state` at 0 rad
+    /// (its TPDO, its heartbeat, a zero force sample): the output and the
+    /// RPDO's controlword and target torque.
+    fn cia402_cycle(
+        jd: (&mut JointLoop, &DriveConfig),
+        k: u64,
+        state: crate::canopen::cia402::PowerState,
+    ) -> (Output, u16, i16) {
+        cia402_cycle_at(jd, k, state, 0)
+    }
+
+    /// [`cia402_cycle`] with the drive at `increments`.
+    fn cia402_cycle_at(
+        (j, d): (&mut JointLoop, &DriveConfig),
+        k: u64,
+        state: crate::canopen::cia402::PowerState,
+        increments: i32,
+    ) -> (Output, u16, i16) {
+        let node = d.setup.node;
+        let [s0, s1] = crate::sim::cia402::statusword(state).to_le_bytes();
+        let [q0, q1, q2, q3] = increments.to_le_bytes();
+        let tpdo = Frame::fixed(
+            node.tpdo(d.setup.tpdo_state),
+            [s0, s1, q0, q1, q2, q3, 0, 0],
+        );
+        let beat = Frame::fixed(node.heartbeat(), [0x05]);
+        let (force, _) = j
+            .layouts()
+            .force
+            .encode(&ForceSample {
+                force_nm: 0.0,
+                status: 0,
+                counter: Some(k),
+            })
+            .unwrap();
+        for f in [force, beat, tpdo] {
+            j.accept(&f, None).unwrap();
+        }
+        let out = j.cycle(k, None, false, None, true).unwrap();
+        let p = out.torque.unwrap();
+        let p = p.payload();
+        let cw = u16::from_le_bytes([p[0], p[1]]);
+        (out, cw, i16::from_le_bytes([p[2], p[3]]))
+    }
+
+    /// Walks a CiA 402 joint's drive, obeying its controlwords, up to
+    /// Operation enabled and the joint to Running, from cycle `k`; the
+    /// next cycle.
+    fn cia402_up(j: &mut JointLoop, d: &DriveConfig, mut k: u64) -> u64 {
+        use crate::canopen::cia402::PowerState;
+        let mut state = PowerState::SwitchOnDisabled;
+        let mut last = 0u16;
+        while j.monitor().state() != DaemonState::Running {
+            assert!(k < 100, "{:?}", j.monitor().fault());
+            let (_, cw, _) = cia402_cycle((j, d), k, state);
+            let edge = cw & 0x80 != 0 && last & 0x80 == 0;
+            state = crate::sim::cia402::next_state(state, cw, edge).unwrap_or(state);
+            last = cw;
+            k = k.saturating_add(1);
+        }
+        k
+    }
+
+    #[test]
+    fn a_cia402_joints_record_carries_the_rpdos_torque_during_a_ramp() {
+        use crate::canopen::cia402::PowerState::{FaultReactionActive, OperationEnabled};
+        // fault_reaction = "ramp": the monitor ramps, but a CiA 402
+        // drive is given 0 once faulted (its own stop brakes it): the
+        // record says 0 as the RPDO does, never the ramp.
+        let (mut j, d) = cia402("fault_reaction = \"ramp\"\nramp_s = 0.01");
+        let mut k = cia402_up(&mut j, &d, 0);
+        let mut pushed = false;
+        for n in 0..3 {
+            let (out, _, t) = cia402_cycle_at((&mut j, &d), k, OperationEnabled, n);
+            k += 1;
+            assert_eq!(out.record.tau, f64::from(t) * d.nm_per_unit());
+            pushed |= t != 0;
+        }
+        assert!(pushed, "the torque is not zero before the fault");
+        for _ in 0..20 {
+            let (out, _, t) = cia402_cycle_at((&mut j, &d), k, FaultReactionActive, 2);
+            k += 1;
+            assert_eq!(out.record.fault_code, 18);
+            assert_eq!((t, out.record.tau), (0, 0.0));
+        }
+    }
+
+    #[test]
+    fn a_reset_in_the_drives_fault_reaction_sends_the_edge_once_in_fault_or_faults() {
+        use crate::canopen::cia402::PowerState::{Fault as InFault, FaultReactionActive};
+        // The drive reacts to a fault of its own; a reset is accepted
+        // meanwhile. Then (a) Fault, the edge taken: up and running
+        // again; (b) Fault for good: code 18 within the transition time
+        // (state_change_timeout_s = 0.5 s, 500 cycles), and a second
+        // reset is not "nothing to reset".
+        for takes_the_edge in [true, false] {
+            let (mut j, d) = cia402("fault_reaction = \"zero\"");
+            let mut k = cia402_up(&mut j, &d, 0);
+            for _ in 0..2 {
+                cia402_cycle((&mut j, &d), k, FaultReactionActive);
+                k += 1;
+            }
+            assert_eq!(j.monitor().fault().map(|f| f.code()), Some(18));
+            assert_eq!(j.reset(), Ok(()));
+            for _ in 0..3 {
+                let (_, cw, t) = cia402_cycle((&mut j, &d), k, FaultReactionActive);
+                assert_eq!((cw & 0x80, t), (0, 0));
+                k += 1;
+            }
+            let mut edges = 0;
+            let mut faulted_after = None;
+            for n in 0..3000 {
+                let (_, cw, _) = cia402_cycle((&mut j, &d), k, InFault);
+                k += 1;
+                edges += usize::from(cw & 0x80 != 0);
+                if edges > 0 && takes_the_edge {
+                    break;
+                }
+                if j.monitor().state() == DaemonState::Fault {
+                    faulted_after = Some(n);
+                    break;
+                }
+            }
+            assert!(edges > 0, "no fault-reset edge");
+            if takes_the_edge {
+                cia402_up(&mut j, &d, k);
+                assert_eq!(j.monitor().fault(), None);
+            } else {
+                assert!(faulted_after.is_some_and(|n| n <= 500), "{faulted_after:?}");
+                assert_eq!(j.monitor().fault().map(|f| f.code()), Some(18));
+                assert_ne!(j.reset(), Err(crate::safety::ResetRefused::NotFaulted));
+            }
+        }
     }
 
     #[test]
@@ -1022,6 +1265,76 @@ mod tests {
             (fault.code(), fault.to_string()),
             (4, "no fresh encoder sample for 0.006 s".to_owned())
         );
+    }
+
+    #[test]
+    fn a_wall_clock_step_cannot_switch_the_speed_check_off() {
+        // Sample 1 at 0 rad, the next cycle sample 2 (counter + 1) at
+        // 1.5 rad, stamped 10 s later (an NTP or manual step of
+        // CLOCK_REALTIME) or 1 ms later: a jump in one cycle either way.
+        let t0 = SystemTime::UNIX_EPOCH + std::time::Duration::from_secs(1_700_000_000);
+        for later in [
+            std::time::Duration::from_secs(10),
+            std::time::Duration::from_millis(1),
+        ] {
+            let mut j = joint();
+            samples_at(&mut j, 0.0, 1, Some(t0));
+            j.cycle(0, Some(t0), false, None, true).unwrap();
+            assert_eq!(j.monitor().state(), DaemonState::Running);
+            samples_at(&mut j, 1.5, 2, Some(t0 + later));
+            let out = j.cycle(1, Some(t0 + later), false, None, true).unwrap();
+            assert!(
+                matches!(j.monitor().fault(), Some(Fault::VelocityLimit(v)) if v >= 750.0),
+                "{later:?}: {:?}",
+                j.monitor().fault()
+            );
+            let sent = j.layouts().torque.decode(&out.torque.unwrap()).unwrap();
+            assert_eq!((sent.torque_nm, sent.enable), (0.0, false));
+        }
+        // Stepped back: the jump is taken over one period, a fault too.
+        let mut j = joint();
+        samples_at(&mut j, 0.0, 1, Some(t0));
+        j.cycle(0, Some(t0), false, None, true).unwrap();
+        let back = t0 - std::time::Duration::from_secs(10);
+        samples_at(&mut j, 0.01, 2, Some(back));
+        j.cycle(1, Some(back), false, None, true).unwrap();
+        assert_eq!(j.monitor().fault(), Some(Fault::VelocityLimit(10.0)));
+    }
+
+    #[test]
+    fn a_wall_clock_step_back_cannot_skip_the_staleness_in_time() {
+        // encoder_stale_s = 5 ms (500 cycles by count): the wall clock
+        // stepped back 10 s after the last sample; the encoder then
+        // falls silent. The cycles that passed age it: a fault at the
+        // sixth, not 10 s later.
+        let root = Path::new(env!("CARGO_MANIFEST_DIR"));
+        let text = std::fs::read_to_string(root.join("config/vcan.toml")).unwrap();
+        let cfg = RawDaemon::parse(&text).unwrap().validate(root).unwrap();
+        let mut joint = cfg.joints[0].clone();
+        joint.safety.encoder_stale_s = Some(0.005);
+        joint.safety.force_stale_s = Some(0.005);
+        let mut j = JointLoop::new(&joint, T);
+        let t0 = SystemTime::UNIX_EPOCH + std::time::Duration::from_secs(1_700_000_000);
+        samples_at(&mut j, 0.0, 1, Some(t0));
+        j.cycle(0, Some(t0), false, None, true).unwrap();
+        assert_eq!(j.monitor().state(), DaemonState::Running);
+        let back = t0 - std::time::Duration::from_secs(10);
+        let mut faulted_at = None;
+        for k in 1..=20u64 {
+            let now = back + std::time::Duration::from_millis(k);
+            j.cycle(k, Some(now), false, None, false).unwrap();
+            if faulted_at.is_none() && j.monitor().state() == DaemonState::Fault {
+                faulted_at = Some(k);
+            }
+        }
+        assert_eq!(faulted_at, Some(6), "{:?}", j.monitor().fault());
+        assert!(matches!(
+            j.monitor().fault(),
+            Some(Fault::StaleFor {
+                input: InputKind::Encoder,
+                age_s
+            }) if (age_s - 0.006).abs() < 1e-9
+        ));
     }
 
     #[test]

@@ -174,6 +174,14 @@ fn mask(flags: &[bool]) -> JointMask {
         .fold(0, |m, (i, _)| m | 1 << i)
 }
 
+/// The mask of joint `i` alone (none past [`MAX_JOINTS`]).
+fn bit(i: usize) -> JointMask {
+    u32::try_from(i)
+        .ok()
+        .and_then(|i| JointMask::from(1u8).checked_shl(i))
+        .unwrap_or(0)
+}
+
 /// Whether joint `i` is in `mask`.
 fn has(mask: JointMask, i: usize) -> bool {
     u32::try_from(i)
@@ -361,11 +369,11 @@ impl<'a, B: Bus> BusLoop<'a, B> {
             .iter()
             .map(JointLoop::refused)
             .fold(Refused::default(), |a, r| Refused {
-                length: a.length + r.length,
-                counter: a.counter + r.counter,
-                value: a.value + r.value,
-                crc: a.crc + r.crc,
-                lost: a.lost + r.lost,
+                length: a.length.saturating_add(r.length),
+                counter: a.counter.saturating_add(r.counter),
+                value: a.value.saturating_add(r.value),
+                crc: a.crc.saturating_add(r.crc),
+                lost: a.lost.saturating_add(r.lost),
             })
     }
 
@@ -437,11 +445,12 @@ impl<'a, B: Bus> BusLoop<'a, B> {
                 let any = triggered.iter().any(|&t| t);
                 let behind = any && self.drain(trigger, &mut triggered, &mut bus_fault);
                 if !all {
-                    self.stats.silent_cycles += 1;
+                    self.stats.silent_cycles = self.stats.silent_cycles.saturating_add(1);
                 }
                 let fault = bus_fault.take().or(self.pending.take());
                 let since = all.then_some(trigger_at);
-                self.cycle_from(fault, behind, mask(&triggered), false, control, since)?;
+                self.cycle_from(fault, behind, mask(&triggered), false, control, since)
+                    .map_err(|e| self.ended_by(control, e))?;
                 triggered.iter_mut().for_each(|t| *t = false);
                 last_cycle = Instant::now();
             }
@@ -473,7 +482,7 @@ impl<'a, B: Bus> BusLoop<'a, B> {
         };
         self.sync = sync;
         let stop = &control.stop;
-        let mut tick = now() + period;
+        let mut tick = now().saturating_add(period);
         let mut missed_ticks = 0u64;
         while !stop.load(Ordering::Relaxed) && max_cycles.is_none_or(|m| self.stats.cycles < m) {
             let _ = clock_nanosleep(
@@ -516,7 +525,7 @@ impl<'a, B: Bus> BusLoop<'a, B> {
             let asked = Instant::now();
             let mut answered_at = None;
             loop {
-                let left = (tick + sample_deadline).saturating_sub(now());
+                let left = tick.saturating_add(sample_deadline).saturating_sub(now());
                 if left.is_zero() || triggered.iter().all(|&t| t) {
                     break;
                 }
@@ -537,7 +546,7 @@ impl<'a, B: Bus> BusLoop<'a, B> {
             self.await_answers(&mut triggered);
             let all = triggered.iter().all(|&t| t);
             if !all {
-                self.stats.silent_cycles += 1;
+                self.stats.silent_cycles = self.stats.silent_cycles.saturating_add(1);
             }
             // A CiA 402 drive's joint steps on the TPDO answering the SYNC:
             // without it in time its cycle is a missed deadline and does
@@ -557,7 +566,8 @@ impl<'a, B: Bus> BusLoop<'a, B> {
                 true,
                 control,
                 since,
-            )?;
+            )
+            .map_err(|e| self.ended_by(control, e))?;
             // A sample queued before this SYNC went out answered an
             // earlier one, late: not this SYNC's answer.
             if let Some(at) = answered_at.filter(|&at| at >= asked) {
@@ -568,12 +578,12 @@ impl<'a, B: Bus> BusLoop<'a, B> {
                 t.turnaround_ns.saturating_record(ns(at.elapsed()));
             }
             triggered.iter_mut().for_each(|t| *t = false);
-            tick += period;
+            tick = tick.saturating_add(period);
             missed_ticks = 0;
-            while now() > tick + sample_deadline {
-                tick += period;
-                missed_ticks += 1;
-                self.stats.missed_ticks += 1;
+            while now() > tick.saturating_add(sample_deadline) {
+                tick = tick.saturating_add(period);
+                missed_ticks = missed_ticks.saturating_add(1);
+                self.stats.missed_ticks = self.stats.missed_ticks.saturating_add(1);
             }
         }
         self.finish(control)
@@ -587,6 +597,24 @@ impl<'a, B: Bus> BusLoop<'a, B> {
                 *t = j.sampled();
             }
         }
+    }
+
+    /// Under "arm", the joint whose fault the arm takes: the first with a
+    /// fault of its own, else the first faulted; `None` under "joint".
+    fn arm_fault(&self) -> Option<usize> {
+        if self.fault_scope != FaultScope::Arm {
+            return None;
+        }
+        let own = |j: &JointLoop| {
+            j.monitor()
+                .fault()
+                .is_some_and(|f| !matches!(f, Fault::Arm(_)))
+        };
+        self.joints.iter().position(own).or_else(|| {
+            self.joints
+                .iter()
+                .position(|j| j.monitor().state() == DaemonState::Fault)
+        })
     }
 
     /// A tare request (SIGUSR2): each joint's sensor tare frames, sent
@@ -636,11 +664,11 @@ impl<'a, B: Bus> BusLoop<'a, B> {
     /// [`REOPEN_EVERY`].
     fn bus_down(&mut self) {
         self.pending = Some(BusFault::Down);
-        self.stats.bus_errors += 1;
+        self.stats.bus_errors = self.stats.bus_errors.saturating_add(1);
         if self.last_reopen.is_none_or(|t| t.elapsed() >= REOPEN_EVERY) {
             self.last_reopen = Some(Instant::now());
             if self.bus.reopen().is_ok() {
-                self.stats.reopened += 1;
+                self.stats.reopened = self.stats.reopened.saturating_add(1);
             }
         }
     }
@@ -659,11 +687,22 @@ impl<'a, B: Bus> BusLoop<'a, B> {
         Ok(self.stats)
     }
 
+    /// A cycle that failed (a frame its layout could not encode) ends the
+    /// loop the orderly way all the same, before its error is returned:
+    /// every joint stopped, zero torque, `at_stop` ([`Self::finish`]).
+    fn ended_by(&mut self, control: &Control, e: RunError) -> RunError {
+        let _ = self.finish(control);
+        e
+    }
+
     /// Zero-torque frames with enable off for every joint, until each has
     /// sent its `safety.zero_repeat_cycles` counting `already` sent, their
-    /// counters advancing; best effort. Also the way out of a loop that
+    /// counters advancing; best effort (a joint whose frame cannot be
+    /// encoded does not keep the others' from going out: the first such
+    /// error is returned at the end). Also the way out of a loop that
     /// panicked: whatever broke, the drives get zero torque they accept.
     pub fn zeros(&mut self, already: u32) -> Result<(), RunError> {
+        let mut first = Ok(());
         let repeat = self
             .joints
             .iter()
@@ -672,7 +711,12 @@ impl<'a, B: Bus> BusLoop<'a, B> {
             .unwrap_or(1);
         for _ in already..repeat {
             for j in &mut self.joints {
-                let _ = self.bus.send(&j.zero_frame()?);
+                match j.zero_frame() {
+                    Ok(f) => {
+                        let _ = self.bus.send(&f);
+                    }
+                    Err(e) => first = first.and(Err(e.into())),
+                }
             }
             if let Some(sync) = &mut self.sync {
                 let _ = self.bus.send(&sync.frame());
@@ -685,7 +729,7 @@ impl<'a, B: Bus> BusLoop<'a, B> {
                 let _ = self.bus.send(f);
             }
         }
-        Ok(())
+        first
     }
 
     /// Hands one event to every joint; marks the joints whose `trigger`
@@ -720,13 +764,13 @@ impl<'a, B: Bus> BusLoop<'a, B> {
                     mine |= accepted != Ok(Accepted::NotMine);
                 }
                 if !mine {
-                    self.stats.foreign_frames += 1;
+                    self.stats.foreign_frames = self.stats.foreign_frames.saturating_add(1);
                 }
             }
             Some(Event::Fault(b)) => *bus_fault = Some(b),
             None => {}
         }
-        self.stats.superseded += u64::from(superseded);
+        self.stats.superseded = self.stats.superseded.saturating_add(u64::from(superseded));
         superseded
     }
 
@@ -781,6 +825,32 @@ impl<'a, B: Bus> BusLoop<'a, B> {
                 });
             }
         }
+        // Under "arm" a fault of the last cycle reaches every joint before
+        // a reset of this one is weighed: a reset asked at once is refused
+        // for the whole arm (it is reset as one) while a joint that took
+        // the fault only now has not sent it once: never the faulted joint
+        // reset alone while the others run on, nor a fault cleared before
+        // its status frame went out.
+        let mut latched: JointMask = 0;
+        if let Some(first) = self.arm_fault() {
+            for (i, j) in self.joints.iter_mut().enumerate() {
+                let before = j.monitor().state();
+                if i == first || matches!(before, DaemonState::Fault | DaemonState::Stopped) {
+                    continue;
+                }
+                j.latch(Fault::Arm(first));
+                latched |= bit(i);
+                let (q_s, f) = j.last_inputs();
+                let _ = control.events.push(LoopEvent::Fault {
+                    joint: i,
+                    fault: Fault::Arm(first),
+                    cycle: n,
+                    q_s,
+                    f,
+                    tau_before: j.last_tau(),
+                });
+            }
+        }
         let signalled = control.reset.swap(false, Ordering::AcqRel);
         let framed = std::mem::take(&mut self.reset_frames);
         if signalled || framed != 0 {
@@ -797,17 +867,24 @@ impl<'a, B: Bus> BusLoop<'a, B> {
             } else {
                 framed
             };
-            let blocked = self.joints.iter().position(|j| {
-                !matches!(
-                    j.monitor().may_reset(),
-                    Ok(()) | Err(ResetRefused::NotFaulted)
-                )
+            let blocked = self.joints.iter().enumerate().position(|(i, j)| {
+                has(latched, i)
+                    || !matches!(
+                        j.monitor().may_reset(),
+                        Ok(()) | Err(ResetRefused::NotFaulted)
+                    )
             });
             for (i, j) in self.joints.iter_mut().enumerate() {
                 if !has(asked, i) {
                     continue;
                 }
+                // The tare after the reset follows the rule of every tare,
+                // whatever `reset_with_force` lets the reset do: a soft
+                // start enables under a hand, it does not make the hand the
+                // sensor's zero.
+                let tare = j.monitor().tare_force();
                 let result = match blocked {
+                    _ if has(latched, i) => Err(ResetRefused::JustLatched),
                     Some(b) if arm && b != i && j.monitor().may_reset().is_ok() => {
                         Err(ResetRefused::Arm(b))
                     }
@@ -816,8 +893,19 @@ impl<'a, B: Bus> BusLoop<'a, B> {
                 if result.is_ok() {
                     // A device taken down on the fault is brought up again
                     // (its start frames; the watched messages say when it
-                    // is: the joint waits in Starting), and a sensor tared.
-                    let _ = send_all(&mut self.bus, j.at_start().chain(j.tare()));
+                    // is: the joint waits in Starting), and a sensor tared
+                    // if the force allows.
+                    let tares = j.tare().filter(|_| tare.is_ok());
+                    let _ = send_all(&mut self.bus, j.at_start().chain(tares));
+                    if let Err(refused) = tare
+                        && j.tare().next().is_some()
+                    {
+                        let _ = control.events.push(LoopEvent::Tare {
+                            joint: i,
+                            cycle: n,
+                            refused: Some(refused),
+                        });
+                    }
                 }
                 let event = match result {
                     Ok(()) => LoopEvent::ResetDone { joint: i, by },
@@ -826,22 +914,9 @@ impl<'a, B: Bus> BusLoop<'a, B> {
                 let _ = control.events.push(event);
             }
         }
-        // Under "arm" no joint runs while another is latched: a fault of
-        // the last cycle reaches the joints before it in this one (named
-        // by the joint whose own fault it is).
-        let mut arm_fault = None;
-        if arm {
-            let own = |j: &JointLoop| {
-                j.monitor()
-                    .fault()
-                    .is_some_and(|f| !matches!(f, Fault::Arm(_)))
-            };
-            arm_fault = self.joints.iter().position(own).or_else(|| {
-                self.joints
-                    .iter()
-                    .position(|j| j.monitor().state() == DaemonState::Fault)
-            });
-        }
+        // After the resets: the arm's fault as they left it (none once
+        // the arm is reset as one).
+        let mut arm_fault = self.arm_fault();
         let mut worst = DaemonState::Running;
         control.ticks.fetch_add(1, Ordering::AcqRel);
         let now = Some(std::time::SystemTime::now());
@@ -864,7 +939,7 @@ impl<'a, B: Bus> BusLoop<'a, B> {
                 if let Some((from, bits)) = j.warnings(k)
                     && bits & !was != 0
                 {
-                    self.stats.warnings += 1;
+                    self.stats.warnings = self.stats.warnings.saturating_add(1);
                     let _ = control.events.push(LoopEvent::Warning {
                         joint: i,
                         from,
@@ -923,7 +998,7 @@ impl<'a, B: Bus> BusLoop<'a, B> {
                 match self.bus.send(frame) {
                     Ok(()) => {}
                     Err(e) if e.kind() == ErrorKind::Retry => {
-                        self.stats.send_retries += 1;
+                        self.stats.send_retries = self.stats.send_retries.saturating_add(1);
                         self.pending = self.pending.or(Some(BusFault::NoBuffers));
                     }
                     Err(_) => fatal = true,
@@ -939,7 +1014,7 @@ impl<'a, B: Bus> BusLoop<'a, B> {
             // A watchdog tick has no record, unless the joint's state
             // changed in it (a fault after silence): that one is kept.
             if (step || after != before) && self.records.push(record).is_err() {
-                self.stats.dropped_records += 1;
+                self.stats.dropped_records = self.stats.dropped_records.saturating_add(1);
             }
         }
         // After the cycle: what a tare is weighed by is this cycle's
@@ -952,7 +1027,7 @@ impl<'a, B: Bus> BusLoop<'a, B> {
             }
             return Ok(());
         }
-        self.stats.cycles += 1;
+        self.stats.cycles = self.stats.cycles.saturating_add(1);
         if self.stats.cycles.is_multiple_of(STATS_EVERY) {
             let h = &self.timing.latency_ns;
             let us = |q: f64| h.value_at_quantile(q) as f64 / 1e3;
@@ -1104,7 +1179,7 @@ mod tests {
         let a = cfg.joints[0].clone();
         let mut b = a.clone();
         b.layouts
-            .each_message(|m| m.id = FrameId::standard(m.id.id + 0x20));
+            .each_message(|m| m.id = FrameId::standard(m.id.id.saturating_add(0x20)));
         let joints = vec![
             JointLoop::new(&a, cfg.period_s),
             JointLoop::new(&b, cfg.period_s),
@@ -1294,6 +1369,90 @@ mod tests {
     }
 
     #[test]
+    fn an_arm_fault_reaches_every_joint_before_a_reset_of_the_next_cycle_is_weighed() {
+        // A torque-side fault (joint 1's torque rate, torque_rate_max =
+        // 1000 Nm/s, its joint moved 1 mrad in a period) leaves every
+        // input healthy; SIGUSR1 the next cycle. Joint 0 takes the arm's
+        // fault (code 20) before the reset is weighed: it never runs on
+        // through joint 1's fault, and the reset is the arm's.
+        let (a, mut b, _) = two_joints();
+        b.safety.torque_rate_max = 1000.0;
+        let joints = vec![JointLoop::new(&a, 0.001), JointLoop::new(&b, 0.001)];
+        let records = ArrayQueue::new(256);
+        let mut l = BusLoop::new(Scripted(VecDeque::new()), joints, &records);
+        let control = Control::default();
+        let mut k = 0u64;
+        let mut cycle = |l: &mut BusLoop<'_, Scripted>, qb: f64, reset: bool| {
+            k += 1;
+            for (j, layouts, q) in [(0, a.layouts, 0.0), (1, b.layouts, qb)] {
+                for f in [force(&layouts, k, 0.0), encoder(&layouts, k, q)] {
+                    l.joints[j].accept(&f.unwrap(), None).unwrap();
+                }
+            }
+            control.reset.store(reset, Ordering::Release);
+            l.cycle_from(None, false, u64::MAX, false, &control, None)
+                .unwrap();
+            let events: Vec<LoopEvent> = std::iter::from_fn(|| control.events.pop()).collect();
+            let states: Vec<DaemonState> = l.joints.iter().map(|j| j.monitor().state()).collect();
+            (states, events)
+        };
+        for _ in 0..3 {
+            cycle(&mut l, 0.0, false);
+        }
+        let (states, _) = cycle(&mut l, 0.001, false);
+        assert_eq!(states, [DaemonState::Running, DaemonState::Fault]);
+        assert!(matches!(
+            l.joints[1].monitor().fault(),
+            Some(Fault::TorqueRate(_))
+        ));
+        while records.pop().is_some() {}
+        let (states, events) = cycle(&mut l, 0.001, true);
+        assert!(
+            events.iter().any(|e| matches!(
+                e,
+                LoopEvent::Fault {
+                    joint: 0,
+                    fault: Fault::Arm(1),
+                    ..
+                }
+            )),
+            "{events:?}"
+        );
+        // Joint 0's fault goes out once (zero torque, code 20), and the
+        // arm's reset waits for it: refused for both.
+        assert_eq!(states, [DaemonState::Fault; 2]);
+        let refused: Vec<(usize, ResetRefused)> = events
+            .iter()
+            .filter_map(|e| match e {
+                LoopEvent::ResetRefused { joint, why, .. } => Some((*joint, *why)),
+                _ => None,
+            })
+            .collect();
+        assert_eq!(
+            refused,
+            [(0, ResetRefused::JustLatched), (1, ResetRefused::Arm(0))]
+        );
+        let r0: Vec<Record> = std::iter::from_fn(|| records.pop())
+            .filter(|r| r.joint == 0)
+            .collect();
+        assert!(
+            !r0.is_empty() && r0.iter().all(|r| r.fault_code == 20 && r.tau == 0.0),
+            "{r0:?}"
+        );
+        // Asked again: the arm is reset as one.
+        let (states, events) = cycle(&mut l, 0.001, true);
+        let done = events
+            .iter()
+            .filter(|e| matches!(e, LoopEvent::ResetDone { .. }))
+            .count();
+        assert_eq!(done, 2, "{events:?}");
+        assert!(
+            states.iter().all(|s| *s != DaemonState::Fault),
+            "{states:?}"
+        );
+    }
+
+    #[test]
     fn a_reset_frame_resets_its_joint_or_the_arm_as_the_scope_says() {
         let reset = |l: &Layouts, counter: u64| {
             let r = l.reset.unwrap();
@@ -1419,6 +1578,79 @@ mod tests {
             .collect();
         let got: Vec<f64> = sent.iter().map(|(_, t)| t.q_x).collect();
         assert_eq!(got, want);
+    }
+
+    #[test]
+    fn a_reset_tares_only_under_the_force_rule_of_every_tare() {
+        // reset_with_force = "soft_start": a reset under a 5 Nm hand is
+        // taken (the force is ramped in), but its tare frames do not go
+        // out: the hand would become the sensor's zero. With the hand off
+        // (|f| <= tare_force_max, 0.2 Nm here) the next reset tares.
+        let root = Path::new(env!("CARGO_MANIFEST_DIR"));
+        let text = std::fs::read_to_string(root.join("config/vcan.toml"))
+            .unwrap()
+            .replacen(
+                "reset_with_force = \"refuse\"",
+                "reset_with_force = \"soft_start\"\nsoft_start_s = 0.05",
+                1,
+            );
+        let text = format!("{text}\n[[sensor.commands.tare]]\nid = 0x2F0\ndata = [1, 2]\n");
+        let cfg = RawDaemon::parse(&text).unwrap().validate(root).unwrap();
+        let a = cfg.joints[0].clone();
+        let (daemon, mut other) = crate::bus::loopback();
+        let records = ArrayQueue::new(256);
+        let mut l = BusLoop::new(daemon, vec![JointLoop::new(&a, cfg.period_s)], &records);
+        let control = Control::default();
+        let tare = FrameId::standard(0x2F0);
+        let mut k = 0u64;
+        let mut cycle = |l: &mut BusLoop<'_, _>, (q, f): (f64, f64), reset: bool| {
+            k += 1;
+            for fr in [force(&a.layouts, k, f), encoder(&a.layouts, k, q)] {
+                l.joints[0].accept(&fr.unwrap(), None).unwrap();
+            }
+            control.reset.store(reset, Ordering::Release);
+            l.cycle_from(None, false, u64::MAX, false, &control, None)
+                .unwrap();
+            let mut tares = 0;
+            while let Ok(Some(Event::Frame(f, _))) = other.recv(Duration::ZERO) {
+                tares += usize::from(f.id == tare);
+            }
+            let events: Vec<LoopEvent> = std::iter::from_fn(|| control.events.pop()).collect();
+            (tares, events)
+        };
+        for _ in 0..3 {
+            cycle(&mut l, (0.0, 0.0), false);
+        }
+        cycle(&mut l, (10.0, 0.0), false);
+        assert_eq!(l.joints[0].monitor().state(), DaemonState::Fault);
+        cycle(&mut l, (0.0, 5.0), false);
+        cycle(&mut l, (0.0, 5.0), false);
+        let (tares, events) = cycle(&mut l, (0.0, 5.0), true);
+        assert!(
+            events
+                .iter()
+                .any(|e| matches!(e, LoopEvent::ResetDone { joint: 0, .. })),
+            "{events:?}"
+        );
+        assert_eq!(tares, 0, "tared under a 5 Nm hand");
+        assert!(
+            events.iter().any(|e| matches!(
+                e,
+                LoopEvent::Tare {
+                    joint: 0,
+                    refused: Some(TareRefused::ForceActing { force_nm, .. }),
+                    ..
+                } if *force_nm == 5.0
+            )),
+            "{events:?}"
+        );
+        // Faulted again, the hand off: the reset tares.
+        cycle(&mut l, (10.0, 0.0), false);
+        assert_eq!(l.joints[0].monitor().state(), DaemonState::Fault);
+        cycle(&mut l, (0.0, 0.0), false);
+        cycle(&mut l, (0.0, 0.0), false);
+        let (tares, events) = cycle(&mut l, (0.0, 0.0), true);
+        assert_eq!(tares, 1, "{events:?}");
     }
 
     #[test]

@@ -14,6 +14,8 @@
 //!
 //! No I/O, no clock (time is the cycle count), no allocation.
 
+#![warn(clippy::arithmetic_side_effects)]
+
 pub mod watch;
 
 use crate::config::daemon::{FaultReaction, ForceAtReset, Safety};
@@ -187,6 +189,23 @@ impl fmt::Display for TareRefused {
             ),
             TareRefused::NotSent => f.write_str("a tare frame could not be sent"),
         }
+    }
+}
+
+/// The force rule of every tare (on request, after a reset, at the
+/// start): a fresh force sample, `force_nm` (`None` when there is none
+/// fresh), with |f| ≤ `max_nm` (`safety.tare_force_max`). A tare makes
+/// whatever force acts the sensor's zero, so a hand on it would become
+/// the zero and the joint push once the hand is gone: the bound is the
+/// most such an error can be. A NaN force allows none.
+pub fn tare_force(force_nm: Option<f64>, max_nm: f64) -> Result<(), TareRefused> {
+    match force_nm {
+        None => Err(TareRefused::ForceStale),
+        Some(f) if f.abs() <= max_nm => Ok(()),
+        Some(f) => Err(TareRefused::ForceActing {
+            force_nm: f.abs(),
+            max_nm,
+        }),
     }
 }
 
@@ -371,6 +390,10 @@ pub enum ResetRefused {
     Arm(usize),
     /// An input is still unhealthy.
     Unhealthy(Fault),
+    /// Its fault (the arm's, `realtime.fault_scope = "arm"`) latched in
+    /// this very cycle: it goes out once, zero torque and its code in the
+    /// status frame, before a reset can clear it.
+    JustLatched,
     /// A force acts on the sensor (`safety.reset_with_force = "refuse"`).
     ForceActing {
         /// |f| [Nm].
@@ -389,6 +412,10 @@ impl fmt::Display for ResetRefused {
                 "joint[{i}] cannot be reset yet, and the arm is reset as one"
             ),
             ResetRefused::Unhealthy(fault) => write!(f, "an input is still bad: {fault}"),
+            ResetRefused::JustLatched => write!(
+                f,
+                "the arm's fault reached it only in this cycle: it is sent once before a reset clears it"
+            ),
             ResetRefused::ForceActing { force_nm, max_nm } => write!(
                 f,
                 "hands off the sensor to reset: |f| = {force_nm} Nm > {max_nm} Nm"
@@ -583,7 +610,9 @@ impl Monitor {
     /// between them, never less than one period, and never over a gap a
     /// counter claims: a frame sent right after a live one with a jump
     /// and a counter far ahead is a jump in one period. Without times,
-    /// over the cycles between them.
+    /// over the cycles between them. (The daemon bounds the kernel's
+    /// CLOCK_REALTIME times by the cycles that passed before they get
+    /// here: a wall clock step cannot make a jump look slow.)
     pub fn observe(
         &mut self,
         encoder: Option<(&EncoderSample, Option<f64>)>,
@@ -730,12 +759,12 @@ impl Monitor {
     /// bound.
     fn hands_off(&self) -> Result<(), ResetRefused> {
         match (self.limits.force_at_reset, self.last_force) {
-            (ForceAtReset::Refuse(max_nm), Some(f)) if f.abs() > max_nm => {
-                Err(ResetRefused::ForceActing {
-                    force_nm: f.abs(),
-                    max_nm,
-                })
-            }
+            (ForceAtReset::Refuse(max_nm), Some(f)) if f.abs() <= max_nm => Ok(()),
+            // (A NaN force is no hands-off either.)
+            (ForceAtReset::Refuse(max_nm), Some(f)) => Err(ResetRefused::ForceActing {
+                force_nm: f.abs(),
+                max_nm,
+            }),
             _ => Ok(()),
         }
     }
@@ -789,10 +818,16 @@ impl Monitor {
         let out = match (self.state, self.limits.fault_reaction) {
             (DaemonState::Fault, FaultReaction::Ramp(ramp_s)) => {
                 // Linear to zero over ramp_s, never above the hard limits.
+                // The cycle count is taken in f64 (no overflow at 2^32
+                // cycles latched), and once the ramp is at zero its start
+                // is forgotten: zero for ever, whatever the count does.
                 let cycles = (ramp_s / self.period_s).ceil().max(1.0);
-                let left = 1.0 - f64::from(self.fault_cycles + 1) / cycles;
-                let t = (self.ramp_from * left.max(0.0))
-                    .clamp(self.limits.torque_min, self.limits.torque_max);
+                let left = (1.0 - (f64::from(self.fault_cycles) + 1.0) / cycles).max(0.0);
+                if left == 0.0 {
+                    self.ramp_from = 0.0;
+                }
+                let t =
+                    (self.ramp_from * left).clamp(self.limits.torque_min, self.limits.torque_max);
                 Command {
                     torque_nm: t,
                     enable: t != 0.0,
@@ -846,9 +881,8 @@ impl Monitor {
     }
 
     /// Whether the sensor may be tared on request: only with the joint
-    /// faulted and its torque at zero, and only while a fresh force of at
-    /// most `tare_force_max` acts (what a tare makes the zero, so the
-    /// error it can leave is bounded by it).
+    /// faulted and its torque at zero, and only while the force allows it
+    /// ([`Self::tare_force`]).
     pub fn may_tare(&self) -> Result<(), TareRefused> {
         if self.state != DaemonState::Fault {
             return Err(TareRefused::NotFaulted);
@@ -856,20 +890,19 @@ impl Monitor {
         if self.last_torque != 0.0 {
             return Err(TareRefused::TorqueOn);
         }
-        if self
+        self.tare_force()
+    }
+
+    /// Whether the force allows a tare, on request or after an accepted
+    /// reset: [`tare_force`] on the last force sample if it is fresh.
+    pub fn tare_force(&self) -> Result<(), TareRefused> {
+        let fresh = self
             .force_age
-            .is_none_or(|a| a > self.limits.force_stale_cycles)
-        {
-            return Err(TareRefused::ForceStale);
-        }
-        match self.last_force {
-            Some(f) if f.abs() > self.limits.tare_force_max => Err(TareRefused::ForceActing {
-                force_nm: f.abs(),
-                max_nm: self.limits.tare_force_max,
-            }),
-            None => Err(TareRefused::ForceStale),
-            Some(_) => Ok(()),
-        }
+            .is_some_and(|a| a <= self.limits.force_stale_cycles);
+        tare_force(
+            self.last_force.filter(|_| fresh),
+            self.limits.tare_force_max,
+        )
     }
 
     /// Shutdown: zero torque from now on, whatever happens.
@@ -1323,6 +1356,62 @@ mod tests {
         assert!(out[0] > 0.0 && out[0] < 8.0, "{out:?}");
         assert_eq!(out[9], 0.0, "zero after ramp_s / T cycles: {out:?}");
         assert!(out[10..].iter().all(|&t| t == 0.0));
+    }
+
+    #[test]
+    fn the_ramp_stays_at_zero_for_ever_once_there() {
+        // A fault while sending 6 Nm, the ramp run down, then 2^32
+        // cycles latched (49.7 days at 1 kHz): still zero, enable off.
+        let mut m = Monitor::new(limits(FaultReaction::Ramp(0.01)), T);
+        healthy_cycle(&mut m, 0.0);
+        for t in [2.0, 4.0, 6.0] {
+            assert_eq!(m.command(Some(t)).torque_nm, t);
+            healthy_cycle(&mut m, 0.0);
+        }
+        m.latch(Fault::Controller);
+        let ramp: Vec<f64> = (0..20).map(|_| m.command(Some(6.0)).torque_nm).collect();
+        assert!(ramp[0] > 0.0 && ramp[19] == 0.0, "{ramp:?}");
+        m.fault_cycles = u32::MAX - 1;
+        for _ in 0..3 {
+            let c = m.command(Some(6.0));
+            assert_eq!((c.torque_nm, c.enable), (0.0, false));
+        }
+        assert_eq!(m.fault_cycles, u32::MAX);
+    }
+
+    #[test]
+    fn the_tare_rule_wants_a_fresh_known_small_force() {
+        assert_eq!(tare_force(Some(0.2), 0.2), Ok(()));
+        assert_eq!(tare_force(None, 0.2), Err(TareRefused::ForceStale));
+        assert_eq!(
+            tare_force(Some(-5.0), 0.2),
+            Err(TareRefused::ForceActing {
+                force_nm: 5.0,
+                max_nm: 0.2
+            })
+        );
+        assert!(matches!(
+            tare_force(Some(f64::NAN), 0.2),
+            Err(TareRefused::ForceActing { .. })
+        ));
+        // The monitor's: the last force sample only while it is fresh.
+        let mut m = running();
+        assert_eq!(m.tare_force(), Ok(()));
+        for _ in 0..4 {
+            m.observe(Some((&enc(0.0), None)), None, false, None, None);
+        }
+        assert_eq!(m.tare_force(), Err(TareRefused::ForceStale));
+        m.observe(
+            Some((&enc(0.0), None)),
+            Some(&force(0.6)),
+            false,
+            None,
+            None,
+        );
+        assert!(matches!(
+            m.tare_force(),
+            Err(TareRefused::ForceActing { .. })
+        ));
     }
 
     #[test]
