@@ -116,12 +116,14 @@ impl Refusals {
 /// When a sample came: the kernel's receive time (`SO_TIMESTAMPNS`, if
 /// the bus says) and the loop's tick count then. The kernel's times are
 /// CLOCK_REALTIME, which NTP or a hand may step either way at any moment,
-/// so a decision never rests on their difference alone: the ticks that
-/// passed bound it ([`Received::speed_s`], [`Received::age_s`]).
+/// so a decision never rests on their difference alone: the periods
+/// that passed on the runner's monotonic clock bound it
+/// ([`Received::speed_s`], [`Received::age_s`]).
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 struct Received {
     at: Option<SystemTime>,
-    /// [`JointLoop::ticks`] when it was accepted: the cycles run before it.
+    /// [`JointLoop::periods`] when it was accepted: the periods that had
+    /// passed before it.
     tick: u64,
 }
 
@@ -136,23 +138,24 @@ impl Received {
     /// The time over which the jump from the sample of `self` to that of
     /// `next` is taken [s]: the longer of the kernel's time between them
     /// and `counter_s` (the periods the counter steps claim), but never
-    /// longer than the cycles between their arrivals could hold (each
-    /// came within the period before the cycle that took it), so that a
-    /// wall clock stepped forward (an NTP step of 10 s) cannot make a
-    /// jump look slow; `None` when neither time is known.
+    /// longer than the periods between the cycles that took them could
+    /// hold (each came within the period before its cycle, and a cycle
+    /// may run up to a period late without the runner skipping a tick),
+    /// so that a wall clock stepped forward (an NTP step of 10 s) cannot
+    /// make a jump look slow; `None` when neither time is known.
     fn speed_s(&self, next: &Received, counter_s: Option<f64>, period_s: f64) -> Option<f64> {
         let by_kernel = self.kernel_s(next.at);
         let since = match (by_kernel, counter_s) {
             (Some(k), Some(c)) => k.max(c),
             (k, c) => k.or(c)?,
         };
-        let cycles = next.tick.saturating_sub(self.tick).saturating_add(1);
-        Some(since.min(cycles as f64 * period_s))
+        let periods = next.tick.saturating_sub(self.tick).saturating_add(2);
+        Some(since.min(periods as f64 * period_s))
     }
 
-    /// Its age at tick `tick`, when the runner's clock says `now` [s]: the
-    /// kernel's, but at least the cycles that passed since, so that a wall
-    /// clock stepped back cannot make an old sample look new.
+    /// Its age at period `tick`, when the runner's clock says `now` [s]:
+    /// the kernel's, but at least the periods that passed since, so that a
+    /// wall clock stepped back cannot make an old sample look new.
     fn age_s(&self, now: Option<SystemTime>, tick: u64, period_s: f64) -> f64 {
         let by_cycles = tick.saturating_sub(self.tick) as f64 * period_s;
         self.kernel_s(now).map_or(by_cycles, |k| k.max(by_cycles))
@@ -255,6 +258,10 @@ pub struct JointLoop {
     refused: Refused,
     /// Cycles and ticks run, the refusals' clock.
     ticks: u64,
+    /// Periods of the runner's monotonic clock that passed: the cycles run
+    /// plus the ticks a late timer loop skipped ([`JointLoop::skipped`]).
+    /// What bounds the times taken from the kernel's stamps.
+    periods: u64,
     /// Per input: encoder, force.
     refusals: [Refusals; 2],
     /// Per input (encoder, force): whether its device is asked for it
@@ -311,6 +318,7 @@ impl JointLoop {
             counter: 0,
             refused: Refused::default(),
             ticks: 0,
+            periods: 0,
             refusals: [Refusals::default(); 2],
             asked: [
                 joint.drive.is_none()
@@ -533,7 +541,7 @@ impl JointLoop {
                     let before = self.fresh_encoder.map_or(0, |(_, _, p)| p);
                     let got = Received {
                         at,
-                        tick: self.ticks,
+                        tick: self.periods,
                     };
                     self.fresh_encoder = Some((s, got, before.saturating_add(1)));
                     return Ok(Accepted::Encoder);
@@ -556,7 +564,7 @@ impl JointLoop {
             let before = self.fresh_encoder.map_or(0, |(_, _, p)| p);
             let got = Received {
                 at,
-                tick: self.ticks,
+                tick: self.periods,
             };
             self.fresh_encoder = Some((s, got, before.saturating_add(periods)));
             return Ok(Accepted::Encoder);
@@ -577,7 +585,7 @@ impl JointLoop {
             self.fresh_force = Some(s);
             self.last_force = Some(Received {
                 at,
-                tick: self.ticks,
+                tick: self.periods,
             });
             return Ok(Accepted::Force);
         }
@@ -714,6 +722,14 @@ impl JointLoop {
         })
     }
 
+    /// `periods` ticks of the runner's clock passed without a cycle (a
+    /// timer loop woke late and skipped them): the times taken from the
+    /// kernel's stamps may span them ([`Received::speed_s`]), so that a
+    /// late loop does not read a true motion as too fast.
+    pub fn skipped(&mut self, periods: u64) {
+        self.periods = self.periods.saturating_add(periods);
+    }
+
     /// One control cycle with the inputs that arrived since the last. With
     /// `step` false it is a watchdog tick: the monitor ages and checks the
     /// inputs (so a silent bus faults to zero torque in time) but the
@@ -746,8 +762,9 @@ impl JointLoop {
                 r.tripped(self.ticks, s.refused_max, s.refused_window_cycles)
                     .then_some(Fault::InputInvalid { id, input, reason })
             });
-        let tick = self.ticks;
+        let tick = self.periods;
         self.ticks = self.ticks.saturating_add(1);
+        self.periods = self.periods.saturating_add(1);
         // The time the jump took: the kernel's between the samples, or the
         // sample periods the (bounded) counter steps account for, which
         // ever is longer: a burst of frames that arrived together still
@@ -1284,7 +1301,8 @@ mod tests {
             samples_at(&mut j, 1.5, 2, Some(t0 + later));
             let out = j.cycle(1, Some(t0 + later), false, None, true).unwrap();
             assert!(
-                matches!(j.monitor().fault(), Some(Fault::VelocityLimit(v)) if v >= 750.0),
+                // 1.5 rad over at most 3 periods (one late cycle allowed).
+                matches!(j.monitor().fault(), Some(Fault::VelocityLimit(v)) if v >= 500.0),
                 "{later:?}: {:?}",
                 j.monitor().fault()
             );
@@ -1299,6 +1317,30 @@ mod tests {
         samples_at(&mut j, 0.01, 2, Some(back));
         j.cycle(1, Some(back), false, None, true).unwrap();
         assert_eq!(j.monitor().fault(), Some(Fault::VelocityLimit(10.0)));
+    }
+
+    #[test]
+    fn a_late_timer_loop_does_not_read_a_true_motion_as_too_fast() {
+        // The loop woke 19 periods late and skipped them: the encoder
+        // moved 0.02 rad at 1 rad/s meanwhile (counter + 20, 20 ms on the
+        // kernel's clock). Bounded by the cycles alone (2 + 1 of them)
+        // that would read 6.7 rad/s, over velocity_max = 4.
+        let t0 = SystemTime::UNIX_EPOCH + std::time::Duration::from_secs(1_700_000_000);
+        for skipped in [19, 0] {
+            let mut j = joint();
+            samples_at(&mut j, 0.0, 1, Some(t0));
+            j.cycle(0, Some(t0), false, None, true).unwrap();
+            j.skipped(skipped);
+            let later = t0 + std::time::Duration::from_millis(20);
+            samples_at(&mut j, 0.02, 21, Some(later));
+            j.cycle(1, Some(later), true, None, true).unwrap();
+            let fault = j.monitor().fault();
+            if skipped > 0 {
+                assert_eq!(fault, None);
+            } else {
+                assert!(matches!(fault, Some(Fault::VelocityLimit(_))), "{fault:?}");
+            }
+        }
     }
 
     #[test]

@@ -585,6 +585,7 @@ impl<'a, B: Bus> BusLoop<'a, B> {
                 missed_ticks = missed_ticks.saturating_add(1);
                 self.stats.missed_ticks = self.stats.missed_ticks.saturating_add(1);
             }
+            self.joints.iter_mut().for_each(|j| j.skipped(missed_ticks));
         }
         self.finish(control)
     }
