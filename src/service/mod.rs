@@ -31,11 +31,11 @@ use crate::safety::{Fault, StartLatch};
 use crate::wire::{DaemonState, Frame, FrameId, TorqueCommand};
 use crossbeam::queue::ArrayQueue;
 use sd_notify::NotifyState;
-use state::{StateFile, start_latch};
+use state::{RunLock, StateFile, start_latch};
 use std::io::Write;
 use std::path::{Path, PathBuf};
-use std::sync::Arc;
 use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant, SystemTime};
 
 /// Why the daemon could not run, or stopped on its own.
@@ -89,9 +89,29 @@ pub enum ServiceError {
         error: crate::canopen::startup::StartupError,
     },
     /// A device's start (`at_start`) did not get the reply it awaits: the
-    /// frames after it were not sent, nothing was enabled.
+    /// frames after it were not sent, the devices were stood down (zero
+    /// torque, every `at_stop`), nothing was enabled.
     #[error(transparent)]
     DeviceStart(Box<DeviceStartError>),
+    /// The whole start-up took longer than its bound (the sum of its
+    /// steps' bounds): the devices were stood down, nothing was enabled.
+    #[error("the start-up did not finish within {within_s} s ({doing})")]
+    StartTimeout {
+        /// The bound [s].
+        within_s: f64,
+        /// What it was doing then.
+        doing: String,
+    },
+    /// A tare at start was refused (no fresh force sample, or one over
+    /// `safety.tare_force_max`): the devices were stood down, nothing was
+    /// enabled.
+    #[error("joint {joint}: the start's tare was refused: {why}")]
+    StartTare {
+        /// The joint.
+        joint: String,
+        /// Why.
+        why: crate::safety::TareRefused,
+    },
     /// The bus failed during a drive's start-up.
     #[error("joint {joint}: the bus failed during the drive's start-up: {error}")]
     StartupBus {
@@ -130,6 +150,78 @@ pub struct DeviceStartError {
 pub trait Notifier {
     /// Sends one notification (several assignments in one datagram).
     fn notify(&mut self, states: &[NotifyState<'_>]);
+}
+
+/// A notifier shared by the service's thread and its watchdog thread.
+struct Shared<N>(Arc<Mutex<N>>);
+
+impl<N> Clone for Shared<N> {
+    fn clone(&self) -> Self {
+        Shared(Arc::clone(&self.0))
+    }
+}
+
+impl<N: Notifier> Notifier for Shared<N> {
+    fn notify(&mut self, states: &[NotifyState<'_>]) {
+        // A thread that panicked while notifying left nothing half done.
+        self.0
+            .lock()
+            .unwrap_or_else(std::sync::PoisonError::into_inner)
+            .notify(states);
+    }
+}
+
+/// When `WATCHDOG=1` is due: the loop's tick count advanced since the last
+/// one (the proof of its progress), and at least `every` has passed since
+/// it. Fed the time; the watchdog thread asks it every [`WATCHDOG_POLL`].
+#[derive(Clone, Copy, Debug, Default)]
+struct WatchdogFeed {
+    /// The loop's tick count at the last `WATCHDOG=1`.
+    ticks: u64,
+    /// When that was.
+    at: Option<Instant>,
+}
+
+impl WatchdogFeed {
+    /// Whether to send `WATCHDOG=1` now, the loop at `ticks`.
+    fn due(&mut self, ticks: u64, now: Instant, every: Duration) -> bool {
+        let due = ticks > self.ticks
+            && self
+                .at
+                .is_none_or(|t| now.saturating_duration_since(t) >= every);
+        if due {
+            self.ticks = ticks;
+            self.at = Some(now);
+        }
+        due
+    }
+}
+
+/// How often the watchdog thread looks at the loop's tick count.
+const WATCHDOG_POLL: Duration = Duration::from_millis(10);
+
+/// The watchdog thread: `WATCHDOG=1` while the loop's tick count
+/// advances ([`WatchdogFeed`]), until `done`. It does nothing else, so
+/// that the service thread's slow work (the telemetry file, the state
+/// file's fsync, the log) cannot hold the pings up while the loop runs.
+fn watchdog<N: Notifier + Send + 'static>(
+    control: Arc<Control>,
+    mut notifier: Shared<N>,
+    every: Duration,
+    done: Arc<AtomicBool>,
+) -> std::io::Result<std::thread::JoinHandle<()>> {
+    std::thread::Builder::new()
+        .name("tbacd-watchdog".into())
+        .spawn(move || {
+            let mut feed = WatchdogFeed::default();
+            while !done.load(Ordering::Acquire) {
+                std::thread::sleep(WATCHDOG_POLL);
+                let ticks = control.ticks.load(Ordering::Acquire);
+                if feed.due(ticks, Instant::now(), every) {
+                    notifier.notify(&[NotifyState::Watchdog]);
+                }
+            }
+        })
 }
 
 /// systemd's notify protocol (`$NOTIFY_SOCKET`); nothing without it.
@@ -197,9 +289,43 @@ pub struct Outcome {
     pub timing: String,
 }
 
-/// RFC 3339 in UTC, to the second.
+/// RFC 3339 in UTC, to the second, for any time the clock can say: a
+/// year outside 0000–9999 (an RTC without its battery reads 1970 or
+/// earlier, a bad one anything) is written with its sign (ISO 8601's
+/// expanded years), never a panic.
 fn rfc3339(t: SystemTime) -> String {
-    humantime::format_rfc3339_seconds(t).to_string()
+    // Seconds since the epoch, negative before it (floored).
+    let secs: i128 = match t.duration_since(SystemTime::UNIX_EPOCH) {
+        Ok(d) => i128::from(d.as_secs()),
+        Err(e) => {
+            let d = e.duration();
+            let whole = i128::from(d.as_secs());
+            -(whole + i128::from(d.subsec_nanos() > 0))
+        }
+    };
+    let (days, day_s) = (secs.div_euclid(86_400), secs.rem_euclid(86_400));
+    // Howard Hinnant's days → civil date, in i128: no overflow for any
+    // SystemTime.
+    let z = days + 719_468;
+    let era = z.div_euclid(146_097);
+    let doe = z.rem_euclid(146_097);
+    let yoe = (doe - doe / 1460 + doe / 36_524 - doe / 146_096) / 365;
+    let doy = doe - (365 * yoe + yoe / 4 - yoe / 100);
+    let mp = (5 * doy + 2) / 153;
+    let day = doy - (153 * mp + 2) / 5 + 1;
+    let month = if mp < 10 { mp + 3 } else { mp - 9 };
+    let year = yoe + era * 400 + i128::from(month <= 2);
+    let year = if (0..=9999).contains(&year) {
+        format!("{year:04}")
+    } else {
+        format!("{year:+05}")
+    };
+    format!(
+        "{year}-{month:02}-{day:02}T{:02}:{:02}:{:02}Z",
+        day_s / 3600,
+        day_s / 60 % 60,
+        day_s % 60
+    )
 }
 
 /// `--check-config`: prints the validated configuration to `out`, or every
@@ -257,7 +383,7 @@ pub fn main(path: &Path, dry_run: bool) -> Result<Outcome, ServiceError> {
     // A second socket, only for the panic path: whatever the loop was
     // doing, a panic leaves zero torque on the bus.
     let zeros = zero_frames(&config)?;
-    let panic_bus = std::sync::Mutex::new(open()?);
+    let panic_bus = Mutex::new(open()?);
     let default_hook = std::panic::take_hook();
     std::panic::set_hook(Box::new(move |info| {
         if let Ok(mut b) = panic_bus.try_lock() {
@@ -579,34 +705,53 @@ impl<C: Clock> Joints<'_, C> {
 
 impl Service {
     /// Runs the daemon on `bus` until `requests.stop`, notifying `notifier`
-    /// and reading wall-clock time from `clock`. On every way out the loop
-    /// is stopped first (zero torque); only the way out after a stop
+    /// and reading wall-clock time from `clock`.
+    ///
+    /// The order is the safety case's: the run's lock before anything is
+    /// sent; the previous run's record read and logged before anything of
+    /// it is overwritten; the start-up (bounded, and stood down on every
+    /// way out but a finished start); a stop asked before the loop exists
+    /// ends the run there, with nothing enabled. Once the loop's thread
+    /// runs, every way out (an error included) stops the loop first (zero
+    /// torque, `at_stop`, `STOPPING=1`); only the way out after a stop
     /// request marks the state file stopped.
     pub fn run<B: Bus + Send + 'static>(
         self,
         mut bus: B,
         requests: &Requests,
-        mut notifier: impl Notifier,
+        notifier: impl Notifier + Send + 'static,
         clock: impl Clock,
     ) -> Result<Outcome, ServiceError> {
         for w in &self.config.warnings {
             tracing::warn!("{w}");
         }
-        let started = rfc3339(clock.now());
         let file_error = |what, path: &Path| {
             let path = path.to_owned();
             move |error| ServiceError::File { what, path, error }
         };
+        // One run per configuration on the bus, with or without a state
+        // directory: a dry run beside the service is refused here.
+        let _lock = RunLock::take(&self.path).map_err(file_error("cannot lock", &self.path))?;
 
-        // How the previous run ended decides how this one starts.
+        // How the previous run ended decides how this one starts; it is
+        // logged before this run writes anything.
         let mut state = match &self.state_dir {
-            Some(dir) => Some(
-                StateFile::open(dir, &self.path, &started)
-                    .map_err(file_error("state file in", dir))?,
-            ),
+            Some(dir) => {
+                Some(StateFile::open(dir, &self.path).map_err(file_error("state file in", dir))?)
+            }
             None => None,
         };
         let previous = state.as_ref().map(|(_, p)| p.clone());
+        match &previous {
+            Some(p) => {
+                if let Some(report) = p.report(None) {
+                    tracing::warn!("{report}");
+                }
+            }
+            None => tracing::warn!(
+                "no state directory (realtime.state_dir, or systemd's StateDirectory=): how the previous run ended cannot be known"
+            ),
+        }
         // Telemetry: the previous run's file is kept under another name.
         let kept = match &self.config.telemetry_file {
             Some(p) => keep_previous(p, &clock).map_err(file_error("cannot keep", p))?,
@@ -615,18 +760,10 @@ impl Service {
         if let Some(k) = &kept {
             tracing::info!("the previous telemetry is kept as {}", k.display());
         }
-        match &previous {
-            Some(p) => {
-                let renamed = kept
-                    .as_deref()
-                    .filter(|_| p.telemetry() == self.config.telemetry_file.as_deref());
-                if let Some(report) = p.report(renamed) {
-                    tracing::warn!("{report}");
-                }
-            }
-            None => tracing::warn!(
-                "no state directory (realtime.state_dir, or systemd's StateDirectory=): how the previous run ended cannot be known"
-            ),
+        let started = rfc3339(clock.now());
+        if let Some((file, _)) = &mut state {
+            file.begin(&started)
+                .map_err(file_error("cannot write", file.path()))?;
         }
         let latch = start_latch(self.config.start, previous.as_ref());
         let mut joints = Joints {
@@ -652,21 +789,88 @@ impl Service {
                 Fault::Start(why)
             );
         }
-        // The CiA 402 drives are configured and started (never enabled)
-        // before the loop exists.
-        startup::start_drives(&mut bus, &self.config, requests, &mut notifier)?;
-        startup::start_devices(&mut bus, &self.config, requests, &mut notifier)?;
+        let mut notifier = Shared(Arc::new(Mutex::new(notifier)));
+        // The CiA 402 drives are configured and started (never enabled),
+        // and the devices get their start frames, before the loop exists;
+        // a dry run sends none of them.
+        let begun = if self.dry_run {
+            tracing::warn!(
+                "--dry-run: no start-up frames (CiA 402 start-up, at_start, tare) and no torque command are sent"
+            );
+            startup::Begun::Started
+        } else {
+            startup::start(&mut bus, &self.config, requests, &mut notifier, &Instant::now)?
+        };
+        if begun == startup::Begun::Stopped || requests.stop.load(Ordering::Acquire) {
+            // Nothing was enabled: the state file says so, as after a
+            // stop, with the start's latch kept for the next start.
+            notifier.notify(&[NotifyState::Stopping]);
+            if !self.dry_run && begun == startup::Begun::Started {
+                startup::stand_down(&mut bus, &self.config);
+            }
+            if let Some((file, _)) = &mut state {
+                file.set_faults(joints.fault_lines())
+                    .and_then(|()| file.stopped(&rfc3339(clock.now())))
+                    .map_err(file_error("cannot write", file.path()))?;
+            }
+            return Ok(Outcome {
+                stats: RunStats::default(),
+                timing: "stopped before the loop started".to_owned(),
+            });
+        }
         let control = Arc::new(Control::default());
         let records: Arc<ArrayQueue<Record>> = Arc::new(ArrayQueue::new(8192));
         let (rt_tx, rt_rx) = std::sync::mpsc::channel::<Vec<String>>();
-        let rt_loop = {
+        // The bus goes to the loop's thread through a slot, so that a
+        // thread that cannot be spawned hands it back for the stand-down.
+        let slot = Arc::new(Mutex::new(Some(bus)));
+        let spawned = {
             let c = self.config.clone();
-            let (control, records) = (Arc::clone(&control), Arc::clone(&records));
+            let (control, records, slot) =
+                (Arc::clone(&control), Arc::clone(&records), Arc::clone(&slot));
             let dry_run = self.dry_run;
             std::thread::Builder::new()
                 .name("tbacd-rt".into())
-                .spawn(move || run_loop(&c, bus, dry_run, latch, &control, &records, &rt_tx))
-                .map_err(ServiceError::Setup)?
+                .spawn(move || {
+                    let bus = slot
+                        .lock()
+                        .unwrap_or_else(std::sync::PoisonError::into_inner)
+                        .take();
+                    match bus {
+                        Some(bus) => run_loop(&c, bus, dry_run, latch, &control, &records, &rt_tx),
+                        None => Err(ServiceError::Panicked),
+                    }
+                })
+        };
+        let rt_loop = match spawned {
+            Ok(h) => h,
+            Err(e) => {
+                notifier.notify(&[NotifyState::Stopping]);
+                let bus = slot
+                    .lock()
+                    .unwrap_or_else(std::sync::PoisonError::into_inner)
+                    .take();
+                if let (Some(mut bus), false) = (bus, self.dry_run) {
+                    startup::stand_down(&mut bus, &self.config);
+                }
+                return Err(ServiceError::Setup(e));
+            }
+        };
+        // From here on an error must not leave the loop running: it is
+        // kept, the loop stopped, and then it is returned.
+        let mut failure: Option<ServiceError> = None;
+        let done = Arc::new(AtomicBool::new(false));
+        let pings = match watchdog(
+            Arc::clone(&control),
+            notifier.clone(),
+            self.watchdog_every,
+            Arc::clone(&done),
+        ) {
+            Ok(h) => Some(h),
+            Err(e) => {
+                failure = Some(ServiceError::Setup(e));
+                None
+            }
         };
         let failures = rt_rx.recv().unwrap_or_default();
         for f in &failures {
@@ -680,41 +884,40 @@ impl Service {
         // The telemetry file appears once the loop has entered real time
         // (mlockall may take a while): whoever waits for it finds a
         // running loop.
-        let mut csv = match &self.config.telemetry_file {
-            Some(p) => {
-                let file = std::fs::File::create(p).map_err(file_error("cannot create", p))?;
-                let mut w = csv::Writer::from_writer(std::io::BufWriter::new(file));
-                w.write_record(telemetry::HEADER)?;
-                w.flush().map_err(file_error("cannot write", p))?;
-                Some(w)
+        let mut csv = None;
+        if failure.is_none() {
+            match open_telemetry(&self.config) {
+                Ok(w) => csv = w,
+                Err(e) => failure = Some(e),
             }
-            None => None,
-        };
-        if let Some((file, _)) = &mut state {
-            file.set_telemetry(self.config.telemetry_file.clone())
+        }
+        if failure.is_none()
+            && let Some((file, _)) = &mut state
+            && let Err(e) = file
+                .set_telemetry(self.config.telemetry_file.clone())
                 .and_then(|()| file.set_faults(joints.fault_lines()))
-                .map_err(file_error("cannot write", file.path()))?;
+        {
+            failure = Some(ServiceError::File {
+                what: "cannot write",
+                path: file.path().to_owned(),
+                error: e,
+            });
         }
 
         let mut writer = TelemetryWriter::default();
         // The configuration as reloads have changed it.
         let mut live = self.config.clone();
         let (mut ready, mut stopping, mut last_state) = (false, false, None);
-        let mut last_ticks = 0;
-        let mut last_watchdog: Option<Instant> = None;
         let mut last_status: Option<(String, Instant)> = None;
-        // An error here must not leave the loop running: it is kept, the
-        // loop stopped, and then it is returned.
-        let mut failure: Option<ServiceError> = None;
-        while !rt_loop.is_finished() {
-            std::thread::sleep(POLL);
-            if requests.stop.load(Ordering::Relaxed) {
+        while failure.is_none() && !rt_loop.is_finished() {
+            if requests.stop.load(Ordering::Acquire) {
                 control.stop.store(true, Ordering::Release);
                 if !stopping {
                     stopping = true;
                     notifier.notify(&[NotifyState::Stopping]);
                 }
             }
+            std::thread::sleep(POLL);
             if requests.reset.swap(false, Ordering::AcqRel) {
                 tracing::info!("SIGUSR1: fault reset requested");
                 control.reset.store(true, Ordering::Release);
@@ -746,8 +949,9 @@ impl Service {
             let cycles = control.cycles.load(Ordering::Acquire);
             let now = Instant::now();
             let st = DaemonState::from_raw(u64::from(control.state.load(Ordering::Acquire)));
-            // Ready once the loop runs: its state is for STATUS= to tell.
-            if ticks > 0 && !ready {
+            // Ready once the loop runs (its state is for STATUS= to
+            // tell), never after STOPPING=1.
+            if ticks > 0 && !ready && !stopping {
                 ready = true;
                 notifier.notify(&[NotifyState::Ready]);
             }
@@ -755,28 +959,28 @@ impl Service {
                 tracing::info!("inputs fresh: running");
             }
             last_state = st;
-            // The watchdog watches the loop: fed while it advances,
-            // whatever the joints' state.
-            if ticks > last_ticks && last_watchdog.is_none_or(|t| now - t >= self.watchdog_every) {
-                notifier.notify(&[NotifyState::Watchdog]);
-                last_watchdog = Some(now);
-                last_ticks = ticks;
-            }
             let text = joints.status_text(st);
             let due = last_status
                 .as_ref()
-                .is_none_or(|(t, at)| *t != text || now - *at >= STATUS_EVERY);
+                .is_none_or(|(t, at)| *t != text || now.saturating_duration_since(*at) >= STATUS_EVERY);
             if due {
                 let full = format!("{text}; {cycles} cycles");
                 notifier.notify(&[NotifyState::Status(&full)]);
                 last_status = Some((text, now));
             }
         }
+        if let Some(e) = &failure {
+            tracing::error!("{e}: stopping the loop");
+        }
         control.stop.store(true, Ordering::Release);
         if !stopping {
             notifier.notify(&[NotifyState::Stopping]);
         }
         let joined = rt_loop.join().map_err(|_| ServiceError::Panicked);
+        done.store(true, Ordering::Release);
+        if let Some(p) = pings {
+            let _ = p.join();
+        }
         // What the last cycles left: events, records.
         joints.take_events(&control);
         let written = writer.write(&records, &mut csv, joints.config);
@@ -793,6 +997,25 @@ impl Service {
         }
         Ok(Outcome { stats, timing })
     }
+}
+
+/// The telemetry CSV of `config`, created with its header written and
+/// flushed; `None` without `telemetry.file`.
+fn open_telemetry(
+    config: &DaemonConfig,
+) -> Result<Option<csv::Writer<std::io::BufWriter<std::fs::File>>>, ServiceError> {
+    let Some(p) = &config.telemetry_file else {
+        return Ok(None);
+    };
+    let file_error = |what| {
+        let path = p.clone();
+        move |error| ServiceError::File { what, path, error }
+    };
+    let file = std::fs::File::create(p).map_err(file_error("cannot create"))?;
+    let mut w = csv::Writer::from_writer(std::io::BufWriter::new(file));
+    w.write_record(telemetry::HEADER)?;
+    w.flush().map_err(file_error("cannot write"))?;
+    Ok(Some(w))
 }
 
 /// The real-time thread: enters real time, builds the joints (latched if
@@ -1207,6 +1430,55 @@ fn reload(path: &Path, live: &mut DaemonConfig, control: &Control) -> Option<u32
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn times_before_1970_and_after_9999_are_written_without_a_panic() {
+        let at = |s: i64| match u64::try_from(s) {
+            Ok(s) => SystemTime::UNIX_EPOCH + Duration::from_secs(s),
+            Err(_) => SystemTime::UNIX_EPOCH - Duration::from_secs(s.unsigned_abs()),
+        };
+        assert_eq!(rfc3339(at(0)), "1970-01-01T00:00:00Z");
+        assert_eq!(rfc3339(at(1_798_000_000)), "2026-12-23T04:26:40Z");
+        assert_eq!(rfc3339(at(-1)), "1969-12-31T23:59:59Z");
+        assert_eq!(
+            rfc3339(SystemTime::UNIX_EPOCH - Duration::from_millis(500)),
+            "1969-12-31T23:59:59Z"
+        );
+        assert_eq!(rfc3339(at(-62_135_596_800)), "0001-01-01T00:00:00Z");
+        assert_eq!(rfc3339(at(253_402_300_799)), "9999-12-31T23:59:59Z");
+        assert_eq!(rfc3339(at(253_402_300_800)), "+10000-01-01T00:00:00Z");
+        assert_eq!(rfc3339(at(-62_167_219_201)), "-0001-12-31T23:59:59Z");
+        // The kept telemetry of a file dated before 1970 gets a name.
+        let dir = tempfile::tempdir().unwrap_or_else(|e| panic!("{e}"));
+        let p = dir.path().join("t.csv");
+        std::fs::write(&p, "x").unwrap_or_else(|e| panic!("{e}"));
+        let f = std::fs::File::options()
+            .write(true)
+            .open(&p)
+            .unwrap_or_else(|e| panic!("{e}"));
+        f.set_modified(at(-86_400)).unwrap_or_else(|e| panic!("{e}"));
+        drop(f);
+        let kept = keep_previous(&p, &SystemClock).unwrap_or_else(|e| panic!("{e}"));
+        assert_eq!(kept, Some(dir.path().join("t.1969-12-31T00:00:00Z.csv")));
+    }
+
+    #[test]
+    fn the_watchdog_is_fed_by_the_loops_ticks_only() {
+        let every = Duration::from_millis(250);
+        let t0 = Instant::now();
+        let mut feed = WatchdogFeed::default();
+        // No tick yet: nothing.
+        assert!(!feed.due(0, t0, every));
+        assert!(feed.due(1, t0, every));
+        // Ticks, but too soon; then due.
+        assert!(!feed.due(50, t0 + Duration::from_millis(100), every));
+        assert!(feed.due(250, t0 + every, every));
+        // A stuck loop (the count stands still): never again, however long.
+        for s in 1..100 {
+            assert!(!feed.due(250, t0 + every * s, every));
+        }
+        assert!(feed.due(251, t0 + every * 100, every));
+    }
 
     /// config/arm3.toml under `scope`, reset frames heard if `by_frame`,
     /// elbow latched: the `STATUS=` text of the arm in fault.

@@ -1,21 +1,30 @@
-//! The start-up of the joints' CiA 402 drives, before the real-time loop
-//! exists: the sans-IO [`Startup`] of each drive run over the daemon's
-//! bus, one drive after the other, with the process's clock. Nothing in
-//! it enables a drive: that is the loop's power state machine, once the
-//! joint may start.
+//! The start-up of the joints before the real-time loop exists: the
+//! sans-IO [`Startup`] of each CiA 402 drive run over the daemon's bus, one
+//! drive after the other; then each joint's devices get their `at_start`
+//! frames in order, each awaiting its reply where one is configured, and
+//! their `tare` once a fresh force sample says the sensor is unloaded
+//! ([`start`]). Nothing in it enables a drive: that is the loop's power
+//! state machine, once the joint may start.
 //!
-//! Then each joint's devices get their `at_start` frames in order, each
-//! awaiting its reply where one is configured, and the sensor its tare
-//! ([`start_devices`]).
-//!
-//! While it runs, `STATUS=` says which drive is being started and
-//! `WATCHDOG=1` follows its progress (every wait it does is bounded by
-//! the drive's `*_timeout_s`); a stop request ends it early.
+//! The whole start-up is bounded ([`StartBound`], the sum of every bound a
+//! step has, plus a margin), so that a device that keeps answering with
+//! nonsense cannot hold the daemon in "starting" while `WATCHDOG=1` follows
+//! the start-up's progress. Every way out but a finished start (an error,
+//! the bound, a stop request) stands the devices down first
+//! ([`stand_down`]): zero torque, then every device's `at_stop` frames, so
+//! that no `at_start` frame already sent (an ODrive's closed loop) stays in
+//! effect. Time comes in from the caller (`now`).
 
 use super::{DeviceStartError, Notifier, Requests, ServiceError};
-use crate::bus::{Bus, ErrorKind, Event};
+use crate::bus::{Bus, BusError, ErrorKind, Event};
 use crate::canopen::startup::Startup;
 use crate::config::DaemonConfig;
+use crate::config::daemon::Joint;
+use crate::daemon::JointLoop;
+use crate::daemon::run::BusLoop;
+use crate::safety::TareRefused;
+use crate::wire::ForceAssembler;
+use crossbeam::queue::ArrayQueue;
 use sd_notify::NotifyState;
 use std::sync::atomic::Ordering;
 use std::time::{Duration, Instant};
@@ -23,15 +32,168 @@ use std::time::{Duration, Instant};
 /// The longest single wait: a stop request is seen at least this often.
 const WAIT_MAX: Duration = Duration::from_millis(50);
 
-/// Starts every CiA 402 drive of `config` on `bus`, in order. Returns at
-/// the first failure (naming the joint, the step, the object and the
-/// reason), or early and successfully on a stop request.
-pub fn start_drives<B: Bus>(
+/// How long a tare at start waits for a fresh force sample within
+/// `safety.tare_force_max` [s].
+pub const TARE_WAIT: Duration = Duration::from_secs(1);
+
+/// How often the sensor is asked for a sample (its `each_cycle` frames)
+/// while a tare at start awaits one.
+const TARE_ASK_EVERY: Duration = Duration::from_millis(10);
+
+/// SDO transfers counted per CiA 402 drive in [`StartBound`]: more than a
+/// drive's configuration has (its reads, its writes, its PDO mapping).
+const SDO_TRANSFERS_MAX: u32 = 64;
+
+/// Added to the sum of the steps' bounds: the sends and the logging
+/// between the waits.
+const START_MARGIN: Duration = Duration::from_secs(1);
+
+/// How a start-up ended, when it did not fail.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Begun {
+    /// Every drive and device started: the loop may run.
+    Started,
+    /// A stop was requested: the devices were stood down, nothing was
+    /// enabled, the loop must not run.
+    Stopped,
+}
+
+/// The bound on the whole start-up: the sum of every step's own bound
+/// (each drive's boot, its SDO transfers with their retries and its mode
+/// change; each `at_start` reply; each tare's wait for a force sample)
+/// and [`START_MARGIN`], from the start.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct StartBound {
+    /// When the start-up began.
+    pub since: Instant,
+    /// How long it may take.
+    pub within: Duration,
+}
+
+impl StartBound {
+    /// The bound for `config`'s start-up, begun at `now`.
+    pub fn new(config: &DaemonConfig, now: Instant) -> StartBound {
+        let s = |x: f64| Duration::try_from_secs_f64(x).unwrap_or(Duration::MAX);
+        let mut within = START_MARGIN;
+        for j in &config.joints {
+            if let Some(d) = &j.drive {
+                let sdo = s(d.sdo_timeout_s)
+                    .saturating_mul(u32::from(d.sdo_retries).saturating_add(1))
+                    .saturating_mul(SDO_TRANSFERS_MAX);
+                within = within
+                    .saturating_add(s(d.boot_timeout_s))
+                    .saturating_add(s(d.mode_timeout_s))
+                    .saturating_add(sdo);
+            }
+            for d in [&j.drive_device, &j.sensor_device] {
+                for (_, within_s) in d.commands.at_start.iter().filter_map(|s| s.expect.as_ref()) {
+                    within = within.saturating_add(s(*within_s));
+                }
+                if !d.commands.tare.is_empty() {
+                    within = within.saturating_add(TARE_WAIT);
+                }
+            }
+        }
+        StartBound { since: now, within }
+    }
+
+    /// What is left of it at `now`; the timeout error, naming what was
+    /// being done, once nothing is.
+    pub fn left(&self, now: Instant, doing: &str) -> Result<Duration, ServiceError> {
+        let left = self
+            .within
+            .saturating_sub(now.saturating_duration_since(self.since));
+        if left.is_zero() {
+            return Err(ServiceError::StartTimeout {
+                within_s: self.within.as_secs_f64(),
+                doing: doing.to_owned(),
+            });
+        }
+        Ok(left)
+    }
+}
+
+/// Starts every drive, then every device, of `config` on `bus`, within
+/// [`StartBound`]. On anything but a finished start (an error, the bound,
+/// a stop request, also one that came just after the last step) the
+/// devices are stood down ([`stand_down`]) before it returns.
+pub fn start<B: Bus>(
     bus: &mut B,
     config: &DaemonConfig,
     requests: &Requests,
     notifier: &mut impl Notifier,
-) -> Result<(), ServiceError> {
+    now: &dyn Fn() -> Instant,
+) -> Result<Begun, ServiceError> {
+    let bound = StartBound::new(config, now());
+    let begun = start_drives(bus, config, requests, notifier, &bound, now)
+        .and_then(|b| match b {
+            Begun::Started => start_devices(bus, config, requests, notifier, &bound, now),
+            Begun::Stopped => Ok(b),
+        })
+        .map(|b| {
+            if requests.stop.load(Ordering::Acquire) {
+                Begun::Stopped
+            } else {
+                b
+            }
+        });
+    if !begun.as_ref().is_ok_and(|b| *b == Begun::Started) {
+        match &begun {
+            Ok(_) => tracing::info!("stop requested during the start-up: devices stood down"),
+            Err(e) => tracing::error!("start-up failed, devices stood down: {e}"),
+        }
+        stand_down(bus, config);
+    }
+    begun
+}
+
+/// A borrowed bus, for a [`BusLoop`] that only sends the way-out frames.
+struct Borrowed<'b, B>(&'b mut B);
+
+impl<B: Bus> Bus for Borrowed<'_, B> {
+    fn send(&mut self, frame: &crate::wire::Frame) -> Result<(), BusError> {
+        self.0.send(frame)
+    }
+
+    fn recv(&mut self, timeout: Duration) -> Result<Option<Event>, BusError> {
+        self.0.recv(timeout)
+    }
+
+    fn reopen(&mut self) -> Result<(), BusError> {
+        self.0.reopen()
+    }
+}
+
+/// The way out of a start-up that did not finish: what the loop sends on
+/// its way out ([`BusLoop::zeros`]): zero torque with enable off,
+/// `safety.zero_repeat_cycles` times, counters advancing, then every
+/// device's `at_stop` frames. Best effort: the bus may be what failed.
+pub fn stand_down<B: Bus>(bus: &mut B, config: &DaemonConfig) {
+    let joints = config
+        .joints
+        .iter()
+        .map(|j| JointLoop::new(j, config.period_s))
+        .collect();
+    // Nothing is recorded on the way out; the queue only satisfies the
+    // loop's signature.
+    let records = ArrayQueue::new(1);
+    let mut l = BusLoop::new(Borrowed(bus), joints, &records).configured(config);
+    if let Err(e) = l.zeros(0) {
+        tracing::error!("start-up stand-down: {e}");
+    }
+}
+
+/// Starts every CiA 402 drive of `config` on `bus`, in order. Returns at
+/// the first failure (naming the joint, the step, the object and the
+/// reason), at the bound, or early on a stop request.
+fn start_drives<B: Bus>(
+    bus: &mut B,
+    config: &DaemonConfig,
+    requests: &Requests,
+    notifier: &mut impl Notifier,
+    bound: &StartBound,
+    now: &dyn Fn() -> Instant,
+) -> Result<Begun, ServiceError> {
     for j in &config.joints {
         let Some(d) = &j.drive else {
             continue;
@@ -42,7 +204,7 @@ pub fn start_drives<B: Bus>(
         );
         tracing::info!("{status}");
         notifier.notify(&[NotifyState::Status(&status)]);
-        let t0 = Instant::now();
+        let t0 = now();
         let mut st = Startup::new(
             d.setup,
             Duration::from_secs_f64(d.boot_timeout_s),
@@ -55,7 +217,11 @@ pub fn start_drives<B: Bus>(
             joint: j.name.clone(),
             error,
         };
+        let doing = format!("joint {}: starting CiA 402 drive {}", j.name, d.setup.node);
         loop {
+            if requests.stop.load(Ordering::Acquire) {
+                return Ok(Begun::Stopped);
+            }
             while let Some(f) = st.poll_transmit() {
                 bus.send(&f).map_err(bus_error)?;
             }
@@ -68,47 +234,50 @@ pub fn start_drives<B: Bus>(
                     "joint {}: drive {} started in {:.3} s: device type {:#010x}, vendor id {:#010x}, rated torque {} mNm",
                     j.name,
                     d.setup.node,
-                    t0.elapsed().as_secs_f64(),
+                    now().saturating_duration_since(t0).as_secs_f64(),
                     started.device_type,
                     started.vendor_id,
                     started.rated_torque_mnm
                 );
                 break;
             }
-            if requests.stop.load(Ordering::Relaxed) {
-                tracing::info!("stop requested during the drives' start-up");
-                return Ok(());
-            }
+            let left = bound.left(now(), &doing)?;
             notifier.notify(&[NotifyState::Watchdog]);
-            let now = t0.elapsed();
+            let elapsed = now().saturating_duration_since(t0);
             let wait = st
                 .deadline()
-                .map_or(WAIT_MAX, |d| d.saturating_sub(now))
-                .min(WAIT_MAX);
+                .map_or(WAIT_MAX, |d| d.saturating_sub(elapsed))
+                .min(WAIT_MAX)
+                .min(left);
             match bus.recv(wait) {
-                Ok(Some(Event::Frame(f, _))) => st.handle(&f, t0.elapsed()),
+                Ok(Some(Event::Frame(f, _))) => {
+                    st.handle(&f, now().saturating_duration_since(t0));
+                }
                 Ok(_) => {}
                 Err(e) if e.kind() == ErrorKind::Retry => {}
                 Err(e) => return Err(bus_error(e)),
             }
-            st.handle_timeout(t0.elapsed());
+            st.handle_timeout(now().saturating_duration_since(t0));
         }
     }
-    Ok(())
+    Ok(Begun::Started)
 }
 
 /// Sends every joint's devices their `at_start` frames, in order (the
 /// drive's, then the sensor's), awaiting each configured reply within its
-/// bound, then the sensor's `tare`. Returns at the first reply that does
-/// not come (naming the joint, the step, the frame, the reply and what the
-/// awaited message said instead), or early and successfully on a stop
-/// request.
-pub fn start_devices<B: Bus>(
+/// bound, then each device's `tare` once [`await_tare_force`] allows it.
+/// Returns at the first reply that does not come (naming the joint, the
+/// step, the frame, the reply and what the awaited message said instead),
+/// at a refused tare, at the bound, or early on a stop request (looked at
+/// before every frame).
+fn start_devices<B: Bus>(
     bus: &mut B,
     config: &DaemonConfig,
     requests: &Requests,
     notifier: &mut impl Notifier,
-) -> Result<(), ServiceError> {
+    bound: &StartBound,
+    now: &dyn Fn() -> Instant,
+) -> Result<Begun, ServiceError> {
     for j in &config.joints {
         let bus_error = |error| ServiceError::StartupBus {
             joint: j.name.clone(),
@@ -116,6 +285,9 @@ pub fn start_devices<B: Bus>(
         };
         for (device, d) in [("drive", &j.drive_device), ("sensor", &j.sensor_device)] {
             for (step, s) in d.commands.at_start.iter().enumerate() {
+                if requests.stop.load(Ordering::Acquire) {
+                    return Ok(Begun::Stopped);
+                }
                 tracing::info!("joint {}: {device} at_start[{step}]: {}", j.name, s.command);
                 bus.send(&s.command.frame).map_err(bus_error)?;
                 let Some((expect, within_s)) = &s.expect else {
@@ -126,15 +298,15 @@ pub fn start_devices<B: Bus>(
                     j.name, expect.what
                 );
                 notifier.notify(&[NotifyState::Status(&status)]);
-                let t0 = Instant::now();
-                let bound = Duration::from_secs_f64(*within_s);
+                let t0 = now();
+                let step_bound = Duration::try_from_secs_f64(*within_s).unwrap_or(Duration::MAX);
                 let mut last = None;
                 loop {
-                    if requests.stop.load(Ordering::Relaxed) {
-                        tracing::info!("stop requested during the devices' start");
-                        return Ok(());
+                    if requests.stop.load(Ordering::Acquire) {
+                        return Ok(Begun::Stopped);
                     }
-                    let left = bound.saturating_sub(t0.elapsed());
+                    let all = bound.left(now(), &status)?;
+                    let left = step_bound.saturating_sub(now().saturating_duration_since(t0));
                     if left.is_zero() {
                         return Err(ServiceError::DeviceStart(Box::new(DeviceStartError {
                             joint: j.name.clone(),
@@ -147,13 +319,13 @@ pub fn start_devices<B: Bus>(
                         })));
                     }
                     notifier.notify(&[NotifyState::Watchdog]);
-                    match bus.recv(left.min(WAIT_MAX)) {
+                    match bus.recv(left.min(WAIT_MAX).min(all)) {
                         Ok(Some(Event::Frame(f, _))) if expect.matches(&f) => {
                             tracing::info!(
                                 "joint {}: {device}: {} after {:.3} s",
                                 j.name,
                                 expect.what,
-                                t0.elapsed().as_secs_f64()
+                                now().saturating_duration_since(t0).as_secs_f64()
                             );
                             break;
                         }
@@ -166,11 +338,139 @@ pub fn start_devices<B: Bus>(
                     }
                 }
             }
+            if d.commands.tare.is_empty() {
+                continue;
+            }
+            if await_tare_force(bus, j, requests, notifier, bound, now)? == Begun::Stopped {
+                return Ok(Begun::Stopped);
+            }
             for t in &d.commands.tare {
                 tracing::info!("joint {}: {device} tare: {t}", j.name);
                 bus.send(&t.frame).map_err(bus_error)?;
             }
         }
     }
-    Ok(())
+    Ok(Begun::Started)
+}
+
+/// Whether a tare may be taken under the force `force_nm` [Nm] (`None`:
+/// no fresh sample): only with a known force of at most `max_nm`
+/// (`safety.tare_force_max`), what the tare makes the sensor's zero.
+pub fn tare_force(force_nm: Option<f64>, max_nm: f64) -> Result<(), TareRefused> {
+    match force_nm {
+        None => Err(TareRefused::ForceStale),
+        Some(f) if f.is_nan() || f.abs() > max_nm => Err(TareRefused::ForceActing {
+            force_nm: f.abs(),
+            max_nm,
+        }),
+        Some(_) => Ok(()),
+    }
+}
+
+/// Awaits, within [`TARE_WAIT`], a force sample of joint `j`'s sensor
+/// received from now on (asking for one with the sensor's `each_cycle`
+/// frames, if it has any) that [`tare_force`] allows; the refusal, naming
+/// the joint and the last force seen, if none comes.
+fn await_tare_force<B: Bus>(
+    bus: &mut B,
+    j: &Joint,
+    requests: &Requests,
+    notifier: &mut impl Notifier,
+    bound: &StartBound,
+    now: &dyn Fn() -> Instant,
+) -> Result<Begun, ServiceError> {
+    let bus_error = |error| ServiceError::StartupBus {
+        joint: j.name.clone(),
+        error,
+    };
+    let max_nm = j.safety.tare_force_max;
+    let status = format!(
+        "starting: joint {}: tare: awaiting a force sample within {max_nm} Nm",
+        j.name
+    );
+    notifier.notify(&[NotifyState::Status(&status)]);
+    let t0 = now();
+    let mut asm = ForceAssembler::default();
+    let mut last: Option<f64> = None;
+    let mut asked: Option<Instant> = None;
+    loop {
+        if requests.stop.load(Ordering::Acquire) {
+            return Ok(Begun::Stopped);
+        }
+        let all = bound.left(now(), &status)?;
+        let left = TARE_WAIT.saturating_sub(now().saturating_duration_since(t0));
+        if left.is_zero() {
+            return Err(ServiceError::StartTare {
+                joint: j.name.clone(),
+                why: tare_force(last, max_nm).err().unwrap_or(TareRefused::ForceStale),
+            });
+        }
+        if asked.is_none_or(|t| now().saturating_duration_since(t) >= TARE_ASK_EVERY) {
+            for c in &j.sensor_device.commands.each_cycle {
+                bus.send(&c.frame).map_err(bus_error)?;
+            }
+            asked = Some(now());
+        }
+        notifier.notify(&[NotifyState::Watchdog]);
+        match bus.recv(left.min(TARE_ASK_EVERY).min(all)) {
+            Ok(Some(Event::Frame(f, _))) if j.layouts.force.ids().any(|id| id == f.id) => {
+                // A frame that does not decode is no sample: the wait goes
+                // on, and its bound decides.
+                if let Ok(Some(s)) = asm.feed(&j.layouts.force, &f) {
+                    last = Some(s.force_nm);
+                    match tare_force(last, max_nm) {
+                        Ok(()) => {
+                            tracing::info!(
+                                "joint {}: tare under {} Nm (within {max_nm} Nm)",
+                                j.name,
+                                s.force_nm
+                            );
+                            return Ok(Begun::Started);
+                        }
+                        Err(why) => tracing::debug!("joint {}: tare waits: {why}", j.name),
+                    }
+                }
+            }
+            Ok(_) => {}
+            Err(e) if e.kind() == ErrorKind::Retry => {}
+            Err(e) => return Err(bus_error(e)),
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn a_tare_needs_a_known_force_within_its_bound() {
+        assert_eq!(tare_force(None, 0.5), Err(TareRefused::ForceStale));
+        assert_eq!(
+            tare_force(Some(-5.0), 0.5),
+            Err(TareRefused::ForceActing {
+                force_nm: 5.0,
+                max_nm: 0.5
+            })
+        );
+        assert!(tare_force(Some(f64::NAN), 0.5).is_err());
+        assert_eq!(tare_force(Some(0.4), 0.5), Ok(()));
+    }
+
+    #[test]
+    fn the_start_bound_runs_out_at_virtual_time() {
+        let root = std::path::Path::new(env!("CARGO_MANIFEST_DIR"));
+        let Ok(config) = crate::config::load_daemon(&root.join("config/vcan.toml")) else {
+            panic!("config/vcan.toml");
+        };
+        let t0 = Instant::now();
+        let bound = StartBound::new(&config, t0);
+        assert!(bound.within >= START_MARGIN);
+        assert!(bound.left(t0, "x").is_ok());
+        let late = t0 + bound.within;
+        let e = bound.left(late, "joint j: at_start[0]").err();
+        assert!(
+            matches!(&e, Some(ServiceError::StartTimeout { doing, .. }) if doing == "joint j: at_start[0]"),
+            "{e:?}"
+        );
+    }
 }

@@ -19,9 +19,20 @@
 //! any moment are written too, so a stop while faulted is seen as such.
 //! Each write is atomic (a temporary file, fsync, rename, fsync of the
 //! directory): a power cut leaves the old content or the new, never half.
-//! A lock (`flock` on `<stem>.lock`, held for the run) keeps a second
-//! daemon with the same configuration, a `--dry-run` beside the service
-//! say, from writing over the first one's file.
+//! The file is keyed by the configuration's canonical path (two
+//! configurations of the same name in other directories keep apart), and
+//! the `config` it records is compared at start: a file written by a run
+//! of another configuration is an unknown history ([`Previous::Foreign`]).
+//! Reading the previous run ([`StateFile::open`]) and marking this one
+//! running ([`StateFile::begin`]) are two steps, so that the previous
+//! record is logged before anything can overwrite it.
+//!
+//! The run's lock ([`RunLock`], an `flock` on the configuration file
+//! itself, held for the run, with or without a state directory) keeps a
+//! second daemon with the same configuration, a `--dry-run` beside the
+//! service say, off the bus; a state directory adds one on
+//! `<key>.lock`, keyed like the state file (an editor that replaces the
+//! configuration file by a rename gives it a new inode).
 
 use crate::config::daemon::StartPolicy;
 use crate::safety::StartLatch;
@@ -67,11 +78,15 @@ pub enum Previous {
     Unclean(RunState),
     /// A file that cannot be read or parsed (counted as unclean).
     Unreadable(String),
+    /// A file written by a run of another configuration: how this
+    /// configuration's previous run ended is not known.
+    Foreign(RunState),
 }
 
 impl Previous {
-    /// Reads the state file at `path`.
-    fn read(path: &Path) -> Previous {
+    /// Reads the state file at `path`, written by a run of `config`
+    /// (canonical) if it is this configuration's.
+    fn read(path: &Path, config: &Path) -> Previous {
         let text = match std::fs::read_to_string(path) {
             Ok(t) => t,
             Err(e) if e.kind() == std::io::ErrorKind::NotFound => return Previous::None,
@@ -79,6 +94,7 @@ impl Previous {
         };
         match toml::from_str::<RunState>(&text) {
             Err(e) => Previous::Unreadable(format!("{}: {e}", path.display())),
+            Ok(s) if s.config != config => Previous::Foreign(s),
             Ok(s) if s.stopped.is_none() => Previous::Unclean(s),
             Ok(s) if !s.faults.is_empty() => Previous::FaultAtStop(s),
             Ok(s) => Previous::Clean(s),
@@ -117,6 +133,10 @@ impl Previous {
             Previous::Unreadable(why) => Some(format!(
                 "the previous run's state file cannot be read ({why}): taken as an unclean end"
             )),
+            Previous::Foreign(s) => Some(about(
+                s,
+                "wrote this state file for another configuration: how this one's previous run ended is not known",
+            )),
         }
     }
 
@@ -126,7 +146,7 @@ impl Previous {
             Previous::Clean(s) | Previous::FaultAtStop(s) | Previous::Unclean(s) => {
                 s.telemetry.as_deref()
             }
-            Previous::None | Previous::Unreadable(_) => None,
+            Previous::None | Previous::Unreadable(_) | Previous::Foreign(_) => None,
         }
     }
 }
@@ -137,13 +157,74 @@ pub fn start_latch(policy: StartPolicy, previous: Option<&Previous>) -> Option<S
     match (policy, previous) {
         (StartPolicy::Enabled, _) => None,
         (StartPolicy::AlwaysReset, _) => Some(StartLatch::Policy),
-        (StartPolicy::OnReset, None) => Some(StartLatch::Unknown),
+        (StartPolicy::OnReset, None | Some(Previous::Foreign(_))) => Some(StartLatch::Unknown),
         (StartPolicy::OnReset, Some(Previous::None | Previous::Clean(_))) => None,
         (StartPolicy::OnReset, Some(Previous::FaultAtStop(_))) => Some(StartLatch::FaultAtStop),
         (StartPolicy::OnReset, Some(Previous::Unclean(_) | Previous::Unreadable(_))) => {
             Some(StartLatch::UncleanEnd)
         }
     }
+}
+
+/// The run's lock: an exclusive `flock` on the configuration file, held
+/// while the run lasts (the kernel lets go when the process ends, however
+/// it ends). Taken before anything is sent, with or without a state
+/// directory.
+#[derive(Debug)]
+pub struct RunLock {
+    _lock: Flock<File>,
+}
+
+impl RunLock {
+    /// Locks the configuration file `config`; refused (`WouldBlock`,
+    /// naming the file) while another run holds it.
+    pub fn take(config: &Path) -> std::io::Result<RunLock> {
+        Ok(RunLock {
+            _lock: lock(File::open(config)?, config)?,
+        })
+    }
+}
+
+/// `file` locked exclusively, without waiting: `WouldBlock` naming `path`
+/// while another run holds it.
+fn lock(file: File, path: &Path) -> std::io::Result<Flock<File>> {
+    Flock::lock(file, FlockArg::LockExclusiveNonblock).map_err(|(_, e)| {
+        if e == nix::errno::Errno::EWOULDBLOCK {
+            std::io::Error::new(
+                std::io::ErrorKind::WouldBlock,
+                format!(
+                    "{} is locked: another tbacd runs with this configuration",
+                    path.display()
+                ),
+            )
+        } else {
+            e.into()
+        }
+    })
+}
+
+/// The configuration's canonical path (as given if it cannot be resolved).
+pub fn canonical(config: &Path) -> PathBuf {
+    std::fs::canonicalize(config).unwrap_or_else(|_| config.to_owned())
+}
+
+/// A file name for the canonical `config`: its path with `/` as `-` and
+/// every byte but ASCII letters, digits, `.` and `_` as `%XX` (so two
+/// paths never share a name): `/etc/tbac/left/tbacd.toml` is
+/// `etc-tbac-left-tbacd.toml`.
+fn key(config: &Path) -> String {
+    use std::os::unix::ffi::OsStrExt;
+    let mut key = String::new();
+    let bytes = config.as_os_str().as_bytes();
+    for &b in bytes.strip_prefix(b"/").unwrap_or(bytes) {
+        match b {
+            b'/' => key.push('-'),
+            b'.' | b'_' => key.push(char::from(b)),
+            b if b.is_ascii_alphanumeric() => key.push(char::from(b)),
+            b => key += &format!("%{b:02X}"),
+        }
+    }
+    key
 }
 
 /// This run's state file, kept up to date.
@@ -157,48 +238,49 @@ pub struct StateFile {
 }
 
 impl StateFile {
-    /// The file for configuration `config` in `dir`: `<dir>/<config
-    /// stem>.state`, so that daemons sharing a directory (one per
-    /// interface, `tbacd@.service`) keep apart. Reads how the previous run
-    /// ended, then marks this one running.
-    pub fn open(dir: &Path, config: &Path, now: &str) -> std::io::Result<(StateFile, Previous)> {
+    /// The file for configuration `config` in `dir`: `<dir>/<key>.state`,
+    /// the key made of the configuration's canonical path, so that daemons
+    /// sharing a directory (one per interface, `tbacd@.service`, or one
+    /// configuration name in several directories) keep apart. Reads how
+    /// the previous run ended (from `<stem>.state` as earlier versions
+    /// named it, when there is no keyed file); writes nothing until
+    /// [`StateFile::begin`].
+    pub fn open(dir: &Path, config: &Path) -> std::io::Result<(StateFile, Previous)> {
         std::fs::create_dir_all(dir)?;
-        let stem = config
-            .file_stem()
-            .map_or_else(|| "tbacd".into(), |s| s.to_string_lossy());
-        let path = dir.join(format!("{stem}.state"));
-        let lock_path = dir.join(format!("{stem}.lock"));
+        let config = canonical(config);
+        let key = key(&config);
+        let path = dir.join(format!("{key}.state"));
+        let lock_path = dir.join(format!("{key}.lock"));
         let lock_file = std::fs::OpenOptions::new()
             .create(true)
             .truncate(false)
             .write(true)
             .open(&lock_path)?;
-        let lock = Flock::lock(lock_file, FlockArg::LockExclusiveNonblock).map_err(|(_, e)| {
-            if e == nix::errno::Errno::EWOULDBLOCK {
-                std::io::Error::new(
-                    std::io::ErrorKind::WouldBlock,
-                    format!(
-                        "{} is held: another tbacd runs with this configuration",
-                        lock_path.display()
-                    ),
-                )
-            } else {
-                e.into()
-            }
-        })?;
-        let previous = Previous::read(&path);
+        let lock = lock(lock_file, &lock_path)?;
+        let mut previous = Previous::read(&path, &config);
+        if previous == Previous::None {
+            let stem = config
+                .file_stem()
+                .map_or_else(|| "tbacd".into(), |s| s.to_string_lossy());
+            previous = Previous::read(&dir.join(format!("{stem}.state")), &config);
+        }
         let file = StateFile {
             _lock: lock,
             path,
             state: RunState {
                 pid: std::process::id(),
-                started: now.to_owned(),
-                config: config.to_owned(),
+                config,
                 ..RunState::default()
             },
         };
-        file.write()?;
         Ok((file, previous))
+    }
+
+    /// Marks this run running, started at `now`: from here on the file is
+    /// this run's (call it once the previous record has been reported).
+    pub fn begin(&mut self, now: &str) -> std::io::Result<()> {
+        now.clone_into(&mut self.state.started);
+        self.write()
     }
 
     /// Where it is.
@@ -246,21 +328,29 @@ impl StateFile {
 mod tests {
     use super::*;
 
+    /// [`StateFile::open`] then [`StateFile::begin`] at `now`.
+    fn start(dir: &Path, config: &Path, now: &str) -> std::io::Result<(StateFile, Previous)> {
+        let (mut file, previous) = StateFile::open(dir, config)?;
+        file.begin(now)?;
+        Ok((file, previous))
+    }
+
     #[test]
     fn each_ending_is_read_back_and_decided() {
         let dir = tempfile::tempdir().unwrap();
         let cfg = Path::new("/etc/tbac/arm.toml");
-        let (f, prev) = StateFile::open(dir.path(), cfg, "t0").unwrap();
+        let (f, prev) = start(dir.path(), cfg, "t0").unwrap();
         assert_eq!(prev, Previous::None);
-        assert_eq!(f.path(), dir.path().join("arm.state"));
+        assert_eq!(f.path(), dir.path().join("etc-tbac-arm.toml.state"));
         // While it runs, a second daemon with this configuration is refused.
-        let held = StateFile::open(dir.path(), cfg, "t0").unwrap_err();
+        let held = start(dir.path(), cfg, "t0").unwrap_err();
         assert!(held.to_string().contains("another tbacd"), "{held}");
+        assert_eq!(held.kind(), std::io::ErrorKind::WouldBlock);
         drop(f);
         assert_eq!(start_latch(StartPolicy::OnReset, Some(&prev)), None);
 
         // Killed while running: unclean.
-        let (mut g, prev) = StateFile::open(dir.path(), cfg, "t1").unwrap();
+        let (mut g, prev) = start(dir.path(), cfg, "t1").unwrap();
         assert!(
             matches!(&prev, Previous::Unclean(s) if s.started == "t0"),
             "{prev:?}"
@@ -277,7 +367,7 @@ mod tests {
         g.set_faults(vec!["joint: bad".into()]).unwrap();
         g.stopped("t2").unwrap();
         drop(g);
-        let (mut h, prev) = StateFile::open(dir.path(), cfg, "t3").unwrap();
+        let (mut h, prev) = start(dir.path(), cfg, "t3").unwrap();
         assert!(matches!(prev, Previous::FaultAtStop(_)), "{prev:?}");
         let moved = prev.report(Some(Path::new("/k/t.2026.csv"))).unwrap();
         assert!(moved.contains("its telemetry: /k/t.2026.csv"), "{moved}");
@@ -295,7 +385,7 @@ mod tests {
         // Stopped healthy: clean; only always_reset latches.
         h.stopped("t4").unwrap();
         drop(h);
-        let (_, prev) = StateFile::open(dir.path(), cfg, "t5").unwrap();
+        let (_, prev) = start(dir.path(), cfg, "t5").unwrap();
         assert!(matches!(prev, Previous::Clean(_)), "{prev:?}");
         assert_eq!(prev.report(None), None);
         assert_eq!(start_latch(StartPolicy::OnReset, Some(&prev)), None);
@@ -304,15 +394,15 @@ mod tests {
             Some(StartLatch::Policy)
         );
         // Another configuration in the same directory is another file.
-        let (_, other) = StateFile::open(dir.path(), Path::new("can1.toml"), "t6").unwrap();
+        let (_, other) = start(dir.path(), Path::new("can1.toml"), "t6").unwrap();
         assert_eq!(other, Previous::None);
     }
 
     #[test]
     fn an_unreadable_file_or_no_directory_latches() {
         let dir = tempfile::tempdir().unwrap();
-        std::fs::write(dir.path().join("x.state"), "pid = \"half a wr").unwrap();
-        let (_, prev) = StateFile::open(dir.path(), Path::new("x.toml"), "t").unwrap();
+        std::fs::write(dir.path().join("x.toml.state"), "pid = \"half a wr").unwrap();
+        let (_, prev) = start(dir.path(), Path::new("x.toml"), "t").unwrap();
         assert!(matches!(prev, Previous::Unreadable(_)), "{prev:?}");
         assert_eq!(
             start_latch(StartPolicy::OnReset, Some(&prev)),
@@ -322,5 +412,91 @@ mod tests {
             start_latch(StartPolicy::OnReset, None),
             Some(StartLatch::Unknown)
         );
+    }
+}
+
+#[cfg(test)]
+mod keyed {
+    use super::*;
+
+    /// Two configurations of one name in two directories, one state
+    /// directory (every unit's `StateDirectory=tbac`): each has its own
+    /// file and lock, and a file that records another configuration is an
+    /// unknown history, as no file at all would be under `on_reset`.
+    #[test]
+    fn two_configurations_of_one_name_keep_apart_and_a_foreign_record_latches() {
+        let dir = tempfile::tempdir().unwrap();
+        let state = dir.path().join("state");
+        let (left, right) = (dir.path().join("left"), dir.path().join("right"));
+        for d in [&left, &right] {
+            std::fs::create_dir_all(d).unwrap();
+            std::fs::write(d.join("tbacd.toml"), "").unwrap();
+        }
+        let (left, right) = (left.join("tbacd.toml"), right.join("tbacd.toml"));
+        // Left is killed while running (never marked stopped).
+        let (mut l, _) = StateFile::open(&state, &left).unwrap();
+        l.begin("t0").unwrap();
+        // Right runs beside it (its own lock) and stops cleanly.
+        let (mut r, prev) = StateFile::open(&state, &right).unwrap();
+        assert_eq!(prev, Previous::None);
+        assert_ne!(r.path(), l.path());
+        r.begin("t1").unwrap();
+        r.stopped("t2").unwrap();
+        drop((l, r));
+        // Left's restart finds its own crash, not right's clean stop.
+        let (_, prev) = StateFile::open(&state, &left).unwrap();
+        assert!(
+            matches!(&prev, Previous::Unclean(s) if s.config == canonical(&left)),
+            "{prev:?}"
+        );
+        assert_eq!(
+            start_latch(StartPolicy::OnReset, Some(&prev)),
+            Some(StartLatch::UncleanEnd)
+        );
+        // A record of right's where left's should be: unknown.
+        let (l, _) = StateFile::open(&state, &left).unwrap();
+        let (r, _) = StateFile::open(&state, &right).unwrap();
+        let (lp, rp) = (l.path().to_owned(), r.path().to_owned());
+        drop((l, r));
+        std::fs::copy(&rp, &lp).unwrap();
+        let (_, prev) = StateFile::open(&state, &left).unwrap();
+        assert!(matches!(prev, Previous::Foreign(_)), "{prev:?}");
+        assert!(prev.report(None).unwrap().contains("another configuration"));
+        assert_eq!(
+            start_latch(StartPolicy::OnReset, Some(&prev)),
+            Some(StartLatch::Unknown)
+        );
+    }
+
+    /// Nothing is written before `begin`: the previous record is there to
+    /// be read and logged until then.
+    #[test]
+    fn opening_writes_nothing_before_begin() {
+        let dir = tempfile::tempdir().unwrap();
+        let cfg = dir.path().join("a.toml");
+        std::fs::write(&cfg, "").unwrap();
+        let (mut f, _) = StateFile::open(dir.path(), &cfg).unwrap();
+        f.begin("t0").unwrap();
+        f.set_faults(vec!["a: bad".into()]).unwrap();
+        let before = std::fs::read_to_string(f.path()).unwrap();
+        drop(f);
+        let (f, prev) = StateFile::open(dir.path(), &cfg).unwrap();
+        assert!(matches!(prev, Previous::Unclean(_)), "{prev:?}");
+        assert_eq!(std::fs::read_to_string(f.path()).unwrap(), before);
+    }
+
+    /// The configuration file's lock, held by one run, refuses a second,
+    /// without any state directory.
+    #[test]
+    fn the_run_lock_needs_no_state_directory() {
+        let dir = tempfile::tempdir().unwrap();
+        let cfg = dir.path().join("a.toml");
+        std::fs::write(&cfg, "").unwrap();
+        let held = RunLock::take(&cfg).unwrap();
+        let second = RunLock::take(&cfg).unwrap_err();
+        assert_eq!(second.kind(), std::io::ErrorKind::WouldBlock);
+        assert!(second.to_string().contains("a.toml"), "{second}");
+        drop(held);
+        assert!(RunLock::take(&cfg).is_ok());
     }
 }
