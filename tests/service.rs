@@ -151,6 +151,26 @@ impl Bus for Tap {
     }
 }
 
+/// One run at a time: the runs' real-time loops and servos side by side on
+/// a 2-core machine starved each other's service threads for a second in
+/// a CI run.
+fn serial() -> std::sync::MutexGuard<'static, ()> {
+    static SERIAL: Mutex<()> = Mutex::new(());
+    SERIAL.lock().unwrap_or_else(|e| e.into_inner())
+}
+
+/// The run's state file in `dir` (one per configuration, named by its
+/// path).
+fn state_file(dir: &Path) -> PathBuf {
+    let files: Vec<PathBuf> = std::fs::read_dir(dir)
+        .unwrap()
+        .map(|e| e.unwrap().path())
+        .filter(|p| p.extension().is_some_and(|e| e == "state"))
+        .collect();
+    assert_eq!(files.len(), 1, "{files:?}");
+    files[0].clone()
+}
+
 /// Runs the service on `cfg` against the real-time servo on `scen` until
 /// the servo is done, calling `during` every 10 ms with the time since the
 /// start; then asks it to stop.
@@ -174,11 +194,7 @@ fn run_with(
     mut during: impl FnMut(Duration, &Requests, &Seen, &AtomicBool),
     panic_at: Option<Duration>,
 ) -> (Seen, Result<Outcome, ServiceError>) {
-    // One run at a time: the runs' real-time loops and servos side by side
-    // on a 2-core machine starved each other's service threads for a
-    // second in a CI run.
-    static SERIAL: Mutex<()> = Mutex::new(());
-    let _serial = SERIAL.lock().unwrap_or_else(|e| e.into_inner());
+    let _serial = serial();
     let seen = Seen::default();
     let t0 = Instant::now();
     let (daemon_end, mut servo_end) = loopback();
@@ -345,7 +361,7 @@ fn a_fault_stays_latched_through_a_stop_and_a_crash_until_a_healthy_reset() {
     let k = rows.iter().position(|r| r[9] == 9.0).unwrap();
     assert_eq!(rows[k][8], 2.0, "state fault");
     assert_eq!(rows[k - 1][9], 0.0, "the record before the fault");
-    let state_text = std::fs::read_to_string(state.join("tbacd.state")).unwrap();
+    let state_text = std::fs::read_to_string(state_file(&state)).unwrap();
     assert!(
         state_text.contains("stopped = ") && state_text.contains("saturation"),
         "{state_text}"
@@ -366,7 +382,7 @@ fn a_fault_stays_latched_through_a_stop_and_a_crash_until_a_healthy_reset() {
                 requests.reset.store(true, Ordering::Release);
             }
             if t > Duration::from_millis(800) && snapshot.is_none() && seen.has_status("running") {
-                snapshot = Some(std::fs::read_to_string(state.join("tbacd.state")).unwrap());
+                snapshot = Some(std::fs::read_to_string(state_file(&state)).unwrap());
             }
         },
     );
@@ -393,7 +409,7 @@ fn a_fault_stays_latched_through_a_stop_and_a_crash_until_a_healthy_reset() {
     // A crash: the state file as it was while running.
     let snapshot = snapshot.unwrap();
     assert!(!snapshot.contains("stopped"), "{snapshot}");
-    std::fs::write(state.join("tbacd.state"), snapshot).unwrap();
+    std::fs::write(state_file(&state), snapshot).unwrap();
     // The third run: latched after the unclean end. A reset while the
     // force sensor is still silent is refused and says why; once it is
     // back (0.5 s) a reset is taken (asked every 100 ms from 0.6 s on, so
@@ -495,7 +511,7 @@ fn each_start_policy_after_each_ending() {
     // After an unclean end (the file of a run that never stopped):
     // always_reset and on_reset latch, enabled does not.
     let crashed = |state: &Path| {
-        let file = state.join("tbacd.state");
+        let file = state_file(state);
         let text = std::fs::read_to_string(&file).unwrap();
         let running: String = text
             .lines()
@@ -593,7 +609,7 @@ fn a_loop_that_panics_leaves_zero_torque_the_drive_accepts_and_an_unclean_end() 
         "{counters:?}"
     );
     // Not a clean stop: the next start comes up latched.
-    let text = std::fs::read_to_string(state.join("tbacd.state")).unwrap();
+    let text = std::fs::read_to_string(state_file(&state)).unwrap();
     assert!(!text.contains("stopped"), "{text}");
 }
 
@@ -672,4 +688,199 @@ fn a_reload_tightens_the_torque_bound_live_and_refuses_a_looser_limit() {
     );
     // No torque command leaves the hard limits the run started with.
     assert!(on.iter().all(|(_, c)| c.torque_nm.abs() <= 8.0));
+}
+
+/// The service on `cfg` with the real-time servo on `scen` started at once
+/// (not after `READY=1`: a run may never get there), `before` applied to
+/// the requests before the run starts; a stop once the servo is done.
+/// What the service returned.
+fn run_at_once(
+    (path, cfg): &(PathBuf, DaemonConfig),
+    scen: &tbac::sim::Scenario,
+    state_dir: Option<&Path>,
+    before: impl FnOnce(&Requests),
+) -> (Seen, Result<Outcome, ServiceError>) {
+    let _serial = serial();
+    let seen = Seen::default();
+    let t0 = Instant::now();
+    let (daemon_end, mut servo_end) = loopback();
+    let bus = Tap {
+        inner: daemon_end,
+        layouts: cfg.joints[0].layouts,
+        seen: seen.clone(),
+        t0,
+        freeze: Arc::new(AtomicBool::new(false)),
+        panic: Arc::new(AtomicBool::new(false)),
+    };
+    let service = Service {
+        config: cfg.clone(),
+        path: path.clone(),
+        dry_run: false,
+        state_dir: state_dir.map(Path::to_owned),
+        watchdog_every: Duration::from_millis(50),
+    };
+    let requests = Requests::default();
+    before(&requests);
+    let mut servo = Servo::new(scen, cfg.period_s, cfg.joints[0].layouts).unwrap();
+    let result = std::thread::scope(|s| {
+        let daemon =
+            s.spawn(|| service.run(bus, &requests, Recorder(seen.clone(), t0), SystemClock));
+        let servo_end = &mut servo_end;
+        let sim = s.spawn(move || servo.serve_realtime(servo_end, |_| {}));
+        while !sim.is_finished() && !daemon.is_finished() {
+            std::thread::sleep(Duration::from_millis(10));
+        }
+        requests.stop.store(true, Ordering::Release);
+        let result = daemon.join().unwrap();
+        let _ = sim.join().unwrap();
+        result
+    });
+    (seen, result)
+}
+
+/// After the last enabled command (if any), only zero torque with enable
+/// off, at least `safety.zero_repeat_cycles` of it: the loop's orderly way
+/// out.
+fn assert_zeros_last(seen: &Seen, cfg: &DaemonConfig) {
+    let t = seen.torques();
+    let last_on = t.iter().rposition(|(_, c)| c.enable).map_or(0, |i| i + 1);
+    let zeros = &t[last_on..];
+    let repeat = cfg.joints[0].safety.zero_repeat_cycles as usize;
+    assert!(zeros.len() >= repeat, "{} zero frames: {t:?}", zeros.len());
+    assert!(zeros.iter().all(|(_, c)| c.torque_nm == 0.0 && !c.enable));
+}
+
+/// Issue 20, item 8: the telemetry file in a directory that does not
+/// exist (`--check-config` accepts it), `start = "enabled"`, the servo
+/// pushing from the start: the error comes after the loop's thread
+/// started; the loop is stopped before `run()` returns it (zero torque,
+/// `STOPPING=1`), and nothing is sent after.
+#[test]
+fn an_error_after_the_loop_started_stops_the_loop_before_it_is_returned() {
+    let dir = tempfile::tempdir().unwrap();
+    let (path, mut cfg) = config(dir.path(), "enabled");
+    cfg.telemetry_file = Some(dir.path().join("no such directory/telemetry.csv"));
+    let cfg = (path, cfg);
+    let load = "[[link_force]]\nstart_s = 0.0\nend_s = 0.5\nvalue = -3.0\n";
+    let (seen, result) = run_at_once(&cfg, &scenario(0.5, load), None, |_| {});
+    assert!(
+        matches!(
+            &result,
+            Err(ServiceError::File {
+                what: "cannot create",
+                ..
+            })
+        ),
+        "{result:?}"
+    );
+    let sent_at_return = seen.torques().len();
+    assert_zeros_last(&seen, &cfg.1);
+    let notes = seen.notes();
+    assert_eq!(
+        notes.iter().filter(|(_, n)| n == "STOPPING=1").count(),
+        1,
+        "{notes:?}"
+    );
+    assert!(!notes.iter().any(|(_, n)| n == "READY=1"), "{notes:?}");
+    // The loop was joined: its bus is gone with it.
+    std::thread::sleep(Duration::from_millis(100));
+    assert_eq!(seen.torques().len(), sent_at_return);
+}
+
+/// Issue 20, item 9: a stop asked before `run()` (on_reset, the first
+/// run, so it would start enabled): no enabled command, `STOPPING=1`
+/// without `READY=1` or `WATCHDOG=1` before or after, and the state file
+/// says stopped.
+#[test]
+fn a_stop_before_the_loop_exists_enables_nothing() {
+    let dir = tempfile::tempdir().unwrap();
+    let state = dir.path().join("state");
+    let cfg = config(dir.path(), "on_reset");
+    let (seen, result) = run_at_once(
+        &cfg,
+        &scenario(0.4, "[[link_force]]\nstart_s = 0.0\nend_s = 0.4\nvalue = -3.0\n"),
+        Some(&state),
+        |r| r.stop.store(true, Ordering::Release),
+    );
+    result.unwrap();
+    assert!(enabled(&seen).is_empty(), "{:?}", seen.torques());
+    let notes = seen.notes();
+    assert!(notes.iter().any(|(_, n)| n == "STOPPING=1"), "{notes:?}");
+    assert!(
+        !notes
+            .iter()
+            .any(|(_, n)| n == "READY=1" || n == "WATCHDOG=1" || n.starts_with("STATUS=running")),
+        "{notes:?}"
+    );
+    let text = std::fs::read_to_string(state_file(&state)).unwrap();
+    assert!(text.contains("stopped = "), "{text}");
+}
+
+/// Issue 20, item 10: the telemetry goes to a FIFO whose reader never
+/// reads (a stalled disk): the service thread blocks in its write, the
+/// loop runs on, and `WATCHDOG=1` keeps coming from the loop's progress.
+/// When the reader goes away the write fails, and that error takes the
+/// orderly stop. (The other direction, a stuck loop stopping the pings:
+/// `the_watchdog_stops_while_the_loop_hangs_and_comes_back_with_it`.)
+#[test]
+fn a_stalled_telemetry_writer_holds_up_neither_the_watchdog_nor_the_stop() {
+    use std::os::unix::fs::OpenOptionsExt;
+    let dir = tempfile::tempdir().unwrap();
+    let fifo = dir.path().join("telemetry.csv");
+    let made = std::process::Command::new("mkfifo")
+        .arg(&fifo)
+        .status()
+        .unwrap();
+    assert!(made.success());
+    let (path, mut cfg) = config(dir.path(), "enabled");
+    // A row every cycle: the pipe (64 KiB) is full within a second.
+    cfg.telemetry_decimation = 1;
+    let cfg = (path, cfg);
+    let mut reader = Some(
+        std::fs::OpenOptions::new()
+            .read(true)
+            .custom_flags(nix::fcntl::OFlag::O_NONBLOCK.bits())
+            .open(&fifo)
+            .unwrap(),
+    );
+    let gone_at = Duration::from_millis(1800);
+    let (seen, result) = run_with(
+        &cfg,
+        &scenario(2.2, ""),
+        None,
+        |t, _, _, _| {
+            if t >= gone_at {
+                reader = None;
+            }
+        },
+        None,
+    );
+    assert!(
+        matches!(
+            &result,
+            Err(ServiceError::Telemetry(_) | ServiceError::File { .. })
+        ),
+        "{result:?}"
+    );
+    let ms = Duration::from_millis;
+    // The loop ran on while the writer was blocked.
+    let on = enabled(&seen);
+    assert!(
+        on.iter().filter(|(t, _)| *t > ms(1000) && *t < ms(1700)).count() > 300,
+        "{} enabled commands",
+        on.len()
+    );
+    // No gap in the pings while it did (sent at most every 50 ms).
+    let pings: Vec<Duration> = seen
+        .notes()
+        .into_iter()
+        .filter(|(t, n)| n == "WATCHDOG=1" && *t > ms(100) && *t < ms(1750))
+        .map(|(t, _)| t)
+        .collect();
+    assert!(pings.len() > 10, "{pings:?}");
+    let gap = pings.windows(2).map(|w| w[1] - w[0]).max().unwrap();
+    assert!(gap < ms(400), "a {gap:?} gap: {pings:?}");
+    // The write's failure stopped the loop in order.
+    assert_stopping_last(&seen);
+    assert_zeros_last(&seen, &cfg.1);
 }
