@@ -817,7 +817,8 @@ fn a_stop_before_the_loop_exists_enables_nothing() {
 }
 
 /// Issue 20, item 10: the telemetry goes to a FIFO whose reader never
-/// reads (a stalled disk): the service thread blocks in its write, the
+/// reads (a stalled disk), all but full: the service thread blocks in its
+/// write from the start, the
 /// loop runs on, and `WATCHDOG=1` keeps coming from the loop's progress.
 /// When the reader goes away the write fails, and that error takes the
 /// orderly stop. (The other direction, a stuck loop stopping the pings:
@@ -843,6 +844,17 @@ fn a_stalled_telemetry_writer_holds_up_neither_the_watchdog_nor_the_stop() {
             .open(&fifo)
             .unwrap(),
     );
+    // The pipe all but full before the run: the writer blocks from its
+    // first rows on.
+    {
+        use std::io::Write;
+        let mut w = std::fs::OpenOptions::new()
+            .write(true)
+            .custom_flags(nix::fcntl::OFlag::O_NONBLOCK.bits())
+            .open(&fifo)
+            .unwrap();
+        w.write_all(&[b'#'; 60 * 1024]).unwrap();
+    }
     let gone_at = Duration::from_millis(1800);
     let (seen, result) = run_with(
         &cfg,
@@ -863,7 +875,16 @@ fn a_stalled_telemetry_writer_holds_up_neither_the_watchdog_nor_the_stop() {
         "{result:?}"
     );
     let ms = Duration::from_millis;
-    // The loop ran on while the writer was blocked.
+    // The service thread was held up (no STATUS= for over a second) ...
+    assert!(
+        !seen
+            .notes()
+            .iter()
+            .any(|(t, n)| n.starts_with("STATUS=") && *t > ms(300) && *t < ms(1750)),
+        "{:?}",
+        seen.notes()
+    );
+    // ... and the loop ran on while it was.
     let on = enabled(&seen);
     assert!(
         on.iter().filter(|(t, _)| *t > ms(1000) && *t < ms(1700)).count() > 300,
