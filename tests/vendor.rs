@@ -6,7 +6,8 @@
 //! period per Set_Input_Torque).
 //!
 //! What it shows: the start (errors cleared, torque mode, closed loop, the
-//! heartbeat awaited) before any torque; Experiment I through the devices'
+//! heartbeat awaited, the sensor tared once a sample says it is unloaded)
+//! before any torque; Experiment I through the devices'
 //! encodings (float32 turns, float32 Nm, int16 mNm) follows the offline
 //! run to within what those encodings resolve; the stop leaves the axis
 //! idle; an axis that never reaches closed loop stops the start with a
@@ -191,14 +192,25 @@ fn experiment_i_through_an_odrive_and_a_net_ft_follows_the_offline_run() {
     assert_eq!(&ids[..3], [0x018, 0x00B, 0x007], "{:?}", &ids[..8]);
     assert_eq!(sent[1].payload(), [1, 0, 0, 0, 1, 0, 0, 0]);
     assert_eq!(sent[2].payload(), [8, 0, 0, 0, 0, 0, 0, 0]);
-    assert_eq!(
-        (sent[3].id.id, sent[3].payload()),
-        (0x200, &[4u8][..]),
-        "the tare"
+    // The tare, once a sample (asked for) says the sensor is unloaded.
+    let tare = sent
+        .iter()
+        .position(|f| (f.id.id, f.payload()) == (0x200, &[4u8][..]))
+        .unwrap();
+    assert!(tare > 3, "no sample asked for before the tare");
+    assert!(
+        sent[3..tare]
+            .iter()
+            .all(|f| (f.id.id, f.payload()) == (0x200, &[2u8][..])),
+        "{:?}",
+        &sent[3..tare]
     );
     // Each period: the RTR for the estimates and the sample request.
-    assert!(sent[4].is_remote() && sent[4].id.id == 0x009);
-    assert_eq!((sent[5].id.id, sent[5].payload()), (0x200, &[2u8][..]));
+    assert!(sent[tare + 1].is_remote() && sent[tare + 1].id.id == 0x009);
+    assert_eq!(
+        (sent[tare + 2].id.id, sent[tare + 2].payload()),
+        (0x200, &[2u8][..])
+    );
     // Every running cycle follows the offline run, to the encodings'
     // resolution: positions in float32 turns, the force in 1 mNm counts.
     let gains = cfg.1.joints[0].gains;
@@ -250,7 +262,161 @@ fn an_axis_that_never_reaches_closed_loop_stops_the_start_naming_the_reply() {
             && e.contains("the last one said Axis_Error = 1, Axis_State = 1"),
         "{e}"
     );
-    assert!(sent.iter().all(|f| f.id.id != 0x00E), "no torque frame");
+    // No torque but zero, and the axis left idle (at_stop) after the
+    // closed loop it was asked for.
+    assert!(
+        sent.iter()
+            .filter(|f| f.id.id == 0x00E)
+            .all(|f| f.payload()[..4] == [0; 4]),
+        "no torque frame but zero"
+    );
+    let closed = |f: &Frame| f.id.id == 0x007 && f.payload()[..4] == 8u32.to_le_bytes();
+    let idle = |f: &Frame| f.id.id == 0x007 && f.payload()[..4] == 1u32.to_le_bytes();
+    let asked = sent.iter().position(closed).unwrap();
+    assert!(sent[asked..].iter().any(idle));
+}
+
+/// The service on `cfg` over a bus nobody answers on, stopped after
+/// `stop_after` if it still runs: what it returned and sent.
+fn run_silent(
+    (path, cfg): &(PathBuf, DaemonConfig),
+    dry_run: bool,
+    stop_after: Duration,
+) -> (Result<(), ServiceError>, Vec<Frame>) {
+    let seen = Seen::default();
+    // The other end is kept, and never read: nobody answers.
+    let (daemon_end, _silent) = loopback();
+    let service = Service {
+        config: cfg.clone(),
+        path: path.clone(),
+        dry_run,
+        state_dir: None,
+        watchdog_every: Duration::from_millis(50),
+    };
+    let requests = Requests::default();
+    let result = std::thread::scope(|s| {
+        let bus = Tap(daemon_end, seen.clone());
+        let daemon = s.spawn(|| service.run(bus, &requests, Quiet, SystemClock).map(|_| ()));
+        let t0 = Instant::now();
+        while !daemon.is_finished() && t0.elapsed() < stop_after {
+            std::thread::sleep(Duration::from_millis(10));
+        }
+        requests.stop.store(true, Ordering::Release);
+        daemon.join().unwrap()
+    });
+    let sent = seen.0.lock().unwrap().clone();
+    (result, sent)
+}
+
+/// Issue 20, item 14: config/examples/odrive.toml on a silent bus. The
+/// start asks for closed loop and awaits the heartbeat that says so, in
+/// vain: before the error is returned, zero torque and the axis's
+/// `at_stop` (idle) go out, after every start frame.
+#[test]
+fn a_failed_start_on_a_silent_bus_sends_zero_torque_and_idles_the_axis() {
+    let dir = tempfile::tempdir().unwrap();
+    let cfg = config(dir.path());
+    let (result, sent) = run_silent(&cfg, false, Duration::from_secs(5));
+    assert!(
+        matches!(&result, Err(ServiceError::DeviceStart(e)) if e.step == 2),
+        "{result:?}"
+    );
+    let closed = |f: &Frame| f.id.id == 0x007 && f.payload()[..4] == 8u32.to_le_bytes();
+    let asked = sent.iter().position(closed).unwrap();
+    let after = &sent[asked..];
+    let zero = after
+        .iter()
+        .position(|f| f.id.id == 0x00E && f.payload()[..4] == 0f32.to_le_bytes())
+        .unwrap_or_else(|| panic!("no zero torque after closed loop: {after:?}"));
+    assert!(
+        after[zero..]
+            .iter()
+            .any(|f| f.id.id == 0x007 && f.payload()[..4] == 1u32.to_le_bytes()),
+        "no idle after the zero torque: {after:?}"
+    );
+    assert!(
+        sent.iter()
+            .filter(|f| f.id.id == 0x00E)
+            .all(|f| f.payload()[..4] == [0; 4])
+    );
+}
+
+/// Issue 20, item 11: a dry run sends none of the start's frames (no
+/// at_start, no tare), and while another run holds the configuration's
+/// lock (no state directory here) it is refused before it sends anything.
+#[test]
+fn a_dry_run_sends_no_start_frames_and_is_refused_beside_a_running_one() {
+    let dir = tempfile::tempdir().unwrap();
+    let cfg = config(dir.path());
+    let j = &cfg.1.joints[0];
+    let start_frames: Vec<Frame> = [&j.drive_device, &j.sensor_device]
+        .iter()
+        .flat_map(|d| {
+            d.commands
+                .at_start
+                .iter()
+                .map(|s| s.command.frame)
+                .chain(d.commands.tare.iter().map(|t| t.frame))
+        })
+        .collect();
+    assert!(!start_frames.is_empty());
+    let (result, sent) = run_silent(&cfg, true, Duration::from_millis(300));
+    result.unwrap();
+    assert!(!sent.is_empty(), "the dry run ran");
+    assert!(
+        !sent.iter().any(|f| start_frames.contains(f)),
+        "start frames in the dry run: {sent:?}"
+    );
+    // Beside a run holding the lock: refused, nothing sent.
+    let held = tbac::service::state::RunLock::take(&cfg.0).unwrap();
+    let (result, sent) = run_silent(&cfg, true, Duration::from_millis(300));
+    assert!(
+        matches!(&result, Err(ServiceError::File { what: "cannot lock", error, .. })
+            if error.kind() == std::io::ErrorKind::WouldBlock),
+        "{result:?}"
+    );
+    assert!(sent.is_empty(), "{sent:?}");
+    drop(held);
+}
+
+/// Issue 20, item 6(b): a hand on the sensor at the start (5 Nm, over
+/// `safety.tare_force_max`): the start's tare is refused with a message
+/// naming the joint and the force, no bias goes out, the devices are
+/// stood down and nothing is enabled. Without the hand (every other test
+/// here) the bias follows a fresh sample within the bound.
+#[test]
+fn a_start_under_a_force_refuses_the_tare_and_enables_nothing() {
+    let dir = tempfile::tempdir().unwrap();
+    let cfg = config(dir.path());
+    let scen = scenario(
+        1.0,
+        "[[sensor_force]]
+start_s = 0.0
+end_s = 1.0
+value = 5.0
+",
+    );
+    let (result, sent, axis, _) = run(&cfg, &scen);
+    let e = result.unwrap_err();
+    assert!(
+        matches!(
+            &e,
+            ServiceError::StartTare {
+                why: tbac::safety::TareRefused::ForceActing { .. },
+                ..
+            }
+        ),
+        "{e:?}"
+    );
+    assert!(e.to_string().contains("joint"), "{e}");
+    let bias = |f: &Frame| f.id.id == 0x200 && f.payload() == [4];
+    assert!(!sent.iter().any(bias), "a bias under the hand");
+    assert!(
+        sent.iter()
+            .filter(|f| f.id.id == 0x00E)
+            .all(|f| f.payload()[..4] == [0; 4])
+    );
+    assert_eq!(axis.state(), odrive::IDLE);
 }
 
 #[test]

@@ -501,6 +501,10 @@ pub fn serve(
                     }
                     continue;
                 }
+                // Before the daemon's first running cycle there is no
+                // period to answer once in: its start-up (a tare's force
+                // sample) is answered as often as it asks.
+                j.lockstep = !realtime && started;
                 j.hear(&f)?;
                 owed |= !realtime && j.axis.is_torque_command(&f);
             }
