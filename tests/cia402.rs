@@ -360,7 +360,16 @@ fn a_refused_configuration_stops_the_start_naming_the_object() {
          cyclic synchronous torque: SDO 0x6060:00 aborted, 0x08000022: data cannot be \
          transferred or stored to the application because of the present device state"
     );
-    assert!(seen.sent.lock().unwrap().iter().all(|f| f.id.id != 0x205));
+    // The failed start stands down: the RPDO carries only zero torque
+    // without "enable operation" (controlword bit 3).
+    let sent = seen.sent.lock().unwrap().clone();
+    let rpdos: Vec<_> = sent.iter().filter(|f| f.id.id == 0x205).collect();
+    assert!(
+        rpdos
+            .iter()
+            .all(|f| f.payload()[2..4] == [0, 0] && f.payload()[0] & 0x08 == 0),
+        "{rpdos:?}"
+    );
     assert_eq!(device.power(), PowerState::SwitchOnDisabled);
 }
 
