@@ -798,7 +798,10 @@ fn a_stop_before_the_loop_exists_enables_nothing() {
     let cfg = config(dir.path(), "on_reset");
     let (seen, result) = run_at_once(
         &cfg,
-        &scenario(0.4, "[[link_force]]\nstart_s = 0.0\nend_s = 0.4\nvalue = -3.0\n"),
+        &scenario(
+            0.4,
+            "[[link_force]]\nstart_s = 0.0\nend_s = 0.4\nvalue = -3.0\n",
+        ),
         Some(&state),
         |r| r.stop.store(true, Ordering::Release),
     );
@@ -887,7 +890,10 @@ fn a_stalled_telemetry_writer_holds_up_neither_the_watchdog_nor_the_stop() {
     // ... and the loop ran on while it was.
     let on = enabled(&seen);
     assert!(
-        on.iter().filter(|(t, _)| *t > ms(1000) && *t < ms(1700)).count() > 300,
+        on.iter()
+            .filter(|(t, _)| *t > ms(1000) && *t < ms(1700))
+            .count()
+            > 300,
         "{} enabled commands",
         on.len()
     );

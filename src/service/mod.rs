@@ -799,7 +799,13 @@ impl Service {
             );
             startup::Begun::Started
         } else {
-            startup::start(&mut bus, &self.config, requests, &mut notifier, &Instant::now)?
+            startup::start(
+                &mut bus,
+                &self.config,
+                requests,
+                &mut notifier,
+                &Instant::now,
+            )?
         };
         if begun == startup::Begun::Stopped || requests.stop.load(Ordering::Acquire) {
             // Nothing was enabled: the state file says so, as after a
@@ -826,8 +832,11 @@ impl Service {
         let slot = Arc::new(Mutex::new(Some(bus)));
         let spawned = {
             let c = self.config.clone();
-            let (control, records, slot) =
-                (Arc::clone(&control), Arc::clone(&records), Arc::clone(&slot));
+            let (control, records, slot) = (
+                Arc::clone(&control),
+                Arc::clone(&records),
+                Arc::clone(&slot),
+            );
             let dry_run = self.dry_run;
             std::thread::Builder::new()
                 .name("tbacd-rt".into())
@@ -960,9 +969,9 @@ impl Service {
             }
             last_state = st;
             let text = joints.status_text(st);
-            let due = last_status
-                .as_ref()
-                .is_none_or(|(t, at)| *t != text || now.saturating_duration_since(*at) >= STATUS_EVERY);
+            let due = last_status.as_ref().is_none_or(|(t, at)| {
+                *t != text || now.saturating_duration_since(*at) >= STATUS_EVERY
+            });
             if due {
                 let full = format!("{text}; {cycles} cycles");
                 notifier.notify(&[NotifyState::Status(&full)]);
@@ -1456,7 +1465,8 @@ mod tests {
             .write(true)
             .open(&p)
             .unwrap_or_else(|e| panic!("{e}"));
-        f.set_modified(at(-86_400)).unwrap_or_else(|e| panic!("{e}"));
+        f.set_modified(at(-86_400))
+            .unwrap_or_else(|e| panic!("{e}"));
         drop(f);
         let kept = keep_previous(&p, &SystemClock).unwrap_or_else(|e| panic!("{e}"));
         assert_eq!(kept, Some(dir.path().join("t.1969-12-31T00:00:00Z.csv")));

@@ -402,7 +402,9 @@ fn await_tare_force<B: Bus>(
         if left.is_zero() {
             return Err(ServiceError::StartTare {
                 joint: j.name.clone(),
-                why: tare_force(last, max_nm).err().unwrap_or(TareRefused::ForceStale),
+                why: tare_force(last, max_nm)
+                    .err()
+                    .unwrap_or(TareRefused::ForceStale),
             });
         }
         if asked.is_none_or(|t| now().saturating_duration_since(t) >= TARE_ASK_EVERY) {
