@@ -1160,9 +1160,11 @@ fn keep_previous(path: &Path, clock: &impl Clock) -> std::io::Result<Option<Path
         };
         path.with_file_name(format!("{stem}.{when}{suffix}{ext}"))
     };
-    let mut n = 0;
+    let mut n: u32 = 0;
     while name(n).exists() {
-        n += 1;
+        n = n
+            .checked_add(1)
+            .ok_or_else(|| std::io::Error::other("every suffix of the kept name is taken"))?;
     }
     std::fs::rename(path, name(n))?;
     Ok(Some(name(n)))
@@ -1424,7 +1426,12 @@ fn reload(path: &Path, live: &mut DaemonConfig, control: &Control) -> Option<u32
     }
     // The queue holds a retune per joint: full only while the loop has
     // not taken the previous reload (it is stalled): refuse this one.
-    if control.retune.capacity() - control.retune.len() < plan.retunes.len() {
+    if control
+        .retune
+        .capacity()
+        .saturating_sub(control.retune.len())
+        < plan.retunes.len()
+    {
         tracing::warn!("SIGHUP: refused: the loop has not taken the previous reload yet");
         return None;
     }

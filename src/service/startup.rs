@@ -40,6 +40,10 @@ pub const TARE_WAIT: Duration = Duration::from_secs(1);
 /// while a tare at start awaits one.
 const TARE_ASK_EVERY: Duration = Duration::from_millis(10);
 
+/// The most frames dropped from the receive queue before a tare's wait
+/// for a fresh sample.
+const STALE_FRAMES_MAX: usize = 4096;
+
 /// SDO transfers counted per CiA 402 drive in [`StartBound`]: more than a
 /// drive's configuration has (its reads, its writes, its PDO mapping).
 const SDO_TRANSFERS_MAX: u32 = 64;
@@ -389,6 +393,17 @@ fn await_tare_force<B: Bus>(
         j.name
     );
     notifier.notify(&[NotifyState::Status(&status)]);
+    // What the socket holds from before is not fresh: dropped, at most
+    // a receive queue's worth, so that a streaming sensor cannot hold the
+    // start here.
+    for _ in 0..STALE_FRAMES_MAX {
+        match bus.recv(Duration::ZERO) {
+            Ok(Some(_)) => {}
+            Ok(None) => break,
+            Err(e) if e.kind() == ErrorKind::Retry => break,
+            Err(e) => return Err(bus_error(e)),
+        }
+    }
     let t0 = now();
     let mut asm = ForceAssembler::default();
     let mut last: Option<f64> = None;
