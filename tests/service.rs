@@ -911,3 +911,68 @@ fn a_stalled_telemetry_writer_holds_up_neither_the_watchdog_nor_the_stop() {
     assert_stopping_last(&seen);
     assert_zeros_last(&seen, &cfg.1);
 }
+
+/// A notifier that panics at the first `STATUS=running` (a bug in the
+/// service thread).
+struct Panicky(Recorder);
+
+impl Notifier for Panicky {
+    fn notify(&mut self, states: &[sd_notify::NotifyState<'_>]) {
+        self.0.notify(states);
+        assert!(
+            !states
+                .iter()
+                .any(|s| s.to_string().starts_with("STATUS=running")),
+            "a bug in the service thread"
+        );
+    }
+}
+
+/// Sweep: a panic of the service thread while the loop runs (here in its
+/// notifier) unwinds through `run()`: the loop is stopped and joined on the
+/// way (zero torque last), not left running on its own.
+#[test]
+fn a_panic_of_the_service_thread_stops_the_loop_on_its_way_out() {
+    let _serial = serial();
+    let dir = tempfile::tempdir().unwrap();
+    let (path, cfg) = config(dir.path(), "enabled");
+    let seen = Seen::default();
+    let t0 = Instant::now();
+    let (daemon_end, mut servo_end) = loopback();
+    let bus = Tap {
+        inner: daemon_end,
+        layouts: cfg.joints[0].layouts,
+        seen: seen.clone(),
+        t0,
+        freeze: Arc::new(AtomicBool::new(false)),
+        panic: Arc::new(AtomicBool::new(false)),
+    };
+    let service = Service {
+        config: cfg.clone(),
+        path,
+        dry_run: false,
+        state_dir: None,
+        watchdog_every: Duration::from_millis(50),
+    };
+    let requests = Requests::default();
+    let scen = scenario(
+        0.6,
+        "[[link_force]]\nstart_s = 0.0\nend_s = 0.6\nvalue = -3.0\n",
+    );
+    let mut servo = Servo::new(&scen, cfg.period_s, cfg.joints[0].layouts).unwrap();
+    let joined = std::thread::scope(|s| {
+        let notifier = Panicky(Recorder(seen.clone(), t0));
+        let daemon = s.spawn(|| service.run(bus, &requests, notifier, SystemClock));
+        let servo_end = &mut servo_end;
+        let sim = s.spawn(move || servo.serve_realtime(servo_end, |_| {}));
+        let joined = daemon.join();
+        let _ = sim.join();
+        joined
+    });
+    assert!(joined.is_err(), "the service thread did not panic");
+    assert!(!enabled(&seen).is_empty(), "never enabled");
+    let sent = seen.torques().len();
+    assert_zeros_last(&seen, &cfg);
+    std::thread::sleep(Duration::from_millis(100));
+    assert_eq!(seen.torques().len(), sent, "the loop runs on");
+}

@@ -852,7 +852,10 @@ impl Service {
                 })
         };
         let rt_loop = match spawned {
-            Ok(h) => h,
+            Ok(thread) => LoopGuard {
+                control: Arc::clone(&control),
+                thread: Some(thread),
+            },
             Err(e) => {
                 notifier.notify(&[NotifyState::Stopping]);
                 let bus = slot
@@ -985,7 +988,7 @@ impl Service {
         if !stopping {
             notifier.notify(&[NotifyState::Stopping]);
         }
-        let joined = rt_loop.join().map_err(|_| ServiceError::Panicked);
+        let joined = rt_loop.join();
         done.store(true, Ordering::Release);
         if let Some(p) = pings {
             let _ = p.join();
@@ -1005,6 +1008,44 @@ impl Service {
                 .map_err(file_error("cannot write", file.path()))?;
         }
         Ok(Outcome { stats, timing })
+    }
+}
+
+/// The loop's thread, stopped and joined when dropped: on every way out
+/// of the service thread, a panic's unwinding included, the loop takes
+/// its orderly way out (zero torque, `at_stop`) before the service
+/// thread goes on.
+struct LoopGuard<T> {
+    control: Arc<Control>,
+    thread: Option<std::thread::JoinHandle<T>>,
+}
+
+impl<T> LoopGuard<T> {
+    /// Whether the loop's thread has ended.
+    fn is_finished(&self) -> bool {
+        self.thread
+            .as_ref()
+            .is_none_or(std::thread::JoinHandle::is_finished)
+    }
+
+    /// Stops the loop and waits for its end; what it returned, or
+    /// [`ServiceError::Panicked`].
+    fn join(mut self) -> Result<T, ServiceError> {
+        self.control.stop.store(true, Ordering::Release);
+        self.thread
+            .take()
+            .map(std::thread::JoinHandle::join)
+            .and_then(Result::ok)
+            .ok_or(ServiceError::Panicked)
+    }
+}
+
+impl<T> Drop for LoopGuard<T> {
+    fn drop(&mut self) {
+        self.control.stop.store(true, Ordering::Release);
+        if let Some(t) = self.thread.take() {
+            let _ = t.join();
+        }
     }
 }
 
