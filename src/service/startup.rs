@@ -490,4 +490,84 @@ mod tests {
             "{e:?}"
         );
     }
+
+    /// A CiA 402 drive (node 5) that boots, then answers the first SDO
+    /// upload as segmented and every segment request with an empty
+    /// segment (n = 7, c = 0: no data, never the last), each restarting
+    /// the reply timer (issue 21, item 5).
+    struct EmptySegments {
+        booted: bool,
+        replies: std::collections::VecDeque<crate::wire::Frame>,
+    }
+
+    impl Bus for EmptySegments {
+        fn send(&mut self, f: &crate::wire::Frame) -> Result<(), BusError> {
+            use crate::wire::{Frame, FrameId};
+            let p = f.payload();
+            if f.id != FrameId::standard(0x605) || p.len() != 8 {
+                return Ok(());
+            }
+            let reply = match p[0] >> 5 {
+                // Upload initiated: segmented, 4 bytes indicated.
+                2 => [0x41, p[1], p[2], p[3], 4, 0, 0, 0],
+                // A segment: empty, with the request's toggle.
+                3 => [(p[0] & 0x10) | (7 << 1), 0, 0, 0, 0, 0, 0, 0],
+                _ => return Ok(()),
+            };
+            self.replies
+                .push_back(Frame::fixed(FrameId::standard(0x585), reply));
+            Ok(())
+        }
+
+        fn recv(&mut self, _: Duration) -> Result<Option<Event>, BusError> {
+            use crate::wire::{Frame, FrameId};
+            if !std::mem::replace(&mut self.booted, true) {
+                return Ok(Some(Event::Frame(
+                    Frame::fixed(FrameId::standard(0x705), [0]),
+                    None,
+                )));
+            }
+            Ok(self.replies.pop_front().map(|f| Event::Frame(f, None)))
+        }
+    }
+
+    /// Whatever the drive keeps answering, the whole start-up ends within
+    /// its bound (at virtual time: each look at the clock advances it by
+    /// 1 ms), with an error, and the devices are stood down.
+    #[test]
+    fn a_drive_that_keeps_answering_cannot_hold_the_start_past_its_bound() {
+        struct Quiet;
+        impl Notifier for Quiet {
+            fn notify(&mut self, _: &[NotifyState<'_>]) {}
+        }
+        let root = std::path::Path::new(env!("CARGO_MANIFEST_DIR"));
+        let Ok(config) = crate::config::load_daemon(&root.join("config/cia402.toml")) else {
+            panic!("config/cia402.toml");
+        };
+        let t0 = Instant::now();
+        let clock = std::cell::Cell::new(t0);
+        let now = || {
+            clock.set(clock.get() + Duration::from_millis(1));
+            clock.get()
+        };
+        let mut bus = EmptySegments {
+            booted: false,
+            replies: Default::default(),
+        };
+        let bound = StartBound::new(&config, t0);
+        let r = start(&mut bus, &config, &Requests::default(), &mut Quiet, &now);
+        assert!(
+            matches!(
+                r,
+                Err(ServiceError::StartTimeout { .. } | ServiceError::Startup { .. })
+            ),
+            "{r:?}"
+        );
+        let took = clock.get().saturating_duration_since(t0);
+        assert!(
+            took <= bound.within + Duration::from_millis(100),
+            "{took:?} > {:?}",
+            bound.within
+        );
+    }
 }
