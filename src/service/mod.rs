@@ -13,7 +13,7 @@
 //!
 //! The systemd watchdog watches the loop, not the joint: `WATCHDOG=1` is
 //! sent while the loop advances (its tick count), whatever the monitor's
-//! state, from a thread of its own ([`WatchdogFeed`]) that the main
+//! state, from a thread of its own (`WatchdogFeed`) that the main
 //! thread's slow work (telemetry, state file, log) cannot hold up. A faulted joint is a healthy loop doing its job; a
 //! loop that stops advancing (hung, deadlocked, starved) stops the
 //! notifications, and systemd's kill and restart is then the remedy, with
