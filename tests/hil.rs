@@ -1019,7 +1019,15 @@ fn a_fault_stays_latched_through_sigkill_and_restart_until_a_healthy_reset() {
         .filter(|n| n.starts_with("telemetry.") && n.ends_with(".csv") && n != "telemetry.csv")
         .collect();
     assert_eq!(kept.len(), 1, "{kept:?}");
-    let state = std::fs::read_to_string(d.join("state/tbacd.state")).unwrap();
+    // The state file is named by the configuration's path: the one there.
+    let state: Vec<String> = std::fs::read_dir(d.join("state"))
+        .unwrap()
+        .map(|e| e.unwrap().path())
+        .filter(|p| p.extension().is_some_and(|e| e == "state"))
+        .map(|p| std::fs::read_to_string(p).unwrap())
+        .collect();
+    assert_eq!(state.len(), 1, "{state:?}");
+    let state = &state[0];
     assert!(
         state.contains("stopped = ") && state.contains("faults = []"),
         "{state}"
