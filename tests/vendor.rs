@@ -533,3 +533,29 @@ fn a_tare_on_request_is_taken_only_while_the_joint_is_faulted() {
     assert_eq!(biases(&sent[..first_idle]), 1);
     assert_eq!(biases(&sent), 2);
 }
+
+/// A sensor whose status says saturation at the start gives no force the
+/// tare may zero: the start's tare is refused (no fresh sample), no bias
+/// goes out.
+#[test]
+fn a_start_with_the_sensor_saturated_refuses_the_tare() {
+    let dir = tempfile::tempdir().unwrap();
+    let cfg = config(dir.path());
+    let scen = scenario(
+        1.0,
+        "[[sensor_fault]]\nkind = \"saturate\"\nstart_s = 0.0\nend_s = 1.0\nvalue = 0.1\n",
+    );
+    let (result, sent, _, _) = run(&cfg, &scen);
+    let e = result.unwrap_err();
+    assert!(
+        matches!(
+            &e,
+            ServiceError::StartTare {
+                why: tbac::safety::TareRefused::ForceStale,
+                ..
+            }
+        ),
+        "{e:?}"
+    );
+    assert!(!sent.iter().any(|f| f.id.id == 0x200 && f.payload() == [4]));
+}

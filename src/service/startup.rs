@@ -373,7 +373,8 @@ pub fn tare_force(force_nm: Option<f64>, max_nm: f64) -> Result<(), TareRefused>
 
 /// Awaits, within [`TARE_WAIT`], a force sample of joint `j`'s sensor
 /// received from now on (asking for one with the sensor's `each_cycle`
-/// frames, if it has any) that [`tare_force`] allows; the refusal, naming
+/// frames, if it has any), its status without a fault bit
+/// (`sensor.status_fault`), that [`tare_force`] allows; the refusal, naming
 /// the joint and the last force seen, if none comes.
 fn await_tare_force<B: Bus>(
     bus: &mut B,
@@ -434,6 +435,13 @@ fn await_tare_force<B: Bus>(
                 // A frame that does not decode is no sample: the wait goes
                 // on, and its bound decides.
                 if let Ok(Some(s)) = asm.feed(&j.layouts.force, &f) {
+                    // A sample whose status the sensor calls a fault
+                    // (saturation) does not say the force: no sample.
+                    if let Some(p) = j.safety.sensor_status.problem(s.status, true) {
+                        tracing::debug!("joint {}: tare waits: sensor status {p:?}", j.name);
+                        last = None;
+                        continue;
+                    }
                     last = Some(s.force_nm);
                     match tare_force(last, max_nm) {
                         Ok(()) => {
