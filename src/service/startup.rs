@@ -22,7 +22,7 @@ use crate::config::DaemonConfig;
 use crate::config::daemon::Joint;
 use crate::daemon::JointLoop;
 use crate::daemon::run::BusLoop;
-use crate::safety::TareRefused;
+use crate::safety::{TareRefused, tare_force};
 use crate::wire::ForceAssembler;
 use crossbeam::queue::ArrayQueue;
 use sd_notify::NotifyState;
@@ -357,20 +357,6 @@ fn start_devices<B: Bus>(
     Ok(Begun::Started)
 }
 
-/// Whether a tare may be taken under the force `force_nm` [Nm] (`None`:
-/// no fresh sample): only with a known force of at most `max_nm`
-/// (`safety.tare_force_max`), what the tare makes the sensor's zero.
-pub fn tare_force(force_nm: Option<f64>, max_nm: f64) -> Result<(), TareRefused> {
-    match force_nm {
-        None => Err(TareRefused::ForceStale),
-        Some(f) if f.is_nan() || f.abs() > max_nm => Err(TareRefused::ForceActing {
-            force_nm: f.abs(),
-            max_nm,
-        }),
-        Some(_) => Ok(()),
-    }
-}
-
 /// Awaits, within [`TARE_WAIT`], a force sample of joint `j`'s sensor
 /// received from now on (asking for one with the sensor's `each_cycle`
 /// frames, if it has any), its status without a fault bit
@@ -466,20 +452,6 @@ fn await_tare_force<B: Bus>(
 #[cfg(test)]
 mod tests {
     use super::*;
-
-    #[test]
-    fn a_tare_needs_a_known_force_within_its_bound() {
-        assert_eq!(tare_force(None, 0.5), Err(TareRefused::ForceStale));
-        assert_eq!(
-            tare_force(Some(-5.0), 0.5),
-            Err(TareRefused::ForceActing {
-                force_nm: 5.0,
-                max_nm: 0.5
-            })
-        );
-        assert!(tare_force(Some(f64::NAN), 0.5).is_err());
-        assert_eq!(tare_force(Some(0.4), 0.5), Ok(()));
-    }
 
     #[test]
     fn the_start_bound_runs_out_at_virtual_time() {
