@@ -544,24 +544,78 @@ pub fn check(text: &str) -> Result<(), DbcError> {
     parse(&[text.to_owned()]).map(|_| ())
 }
 
-/// Every `BO_` identifier fits its kind. Read from the text, since the
-/// parser cuts a standard id to 16 bits: `BO_ 217056256` (0x0CF00400
-/// without the extended flag) would become 0x400, another device's frame.
-fn check_ids(text: &str) -> Result<(), DbcError> {
-    const EXTENDED: u64 = 1 << 31;
-    for line in text.lines() {
-        let mut words = line.split_whitespace();
-        if words.next() != Some("BO_") {
+/// The file's words outside its strings (`"…"`, with `\"` inside) and
+/// `//` comments, as the parser's grammar reads them: statements may
+/// follow one another on a line, so a check of the text cannot go by
+/// lines.
+fn words(text: &str) -> Vec<&str> {
+    let bytes = text.as_bytes();
+    // The byte ranges outside strings and comments.
+    let (mut plain, mut from, mut i) = (Vec::new(), 0, 0);
+    while let Some(&b) = bytes.get(i) {
+        let skip_to = match (b, bytes.get(i + 1)) {
+            (b'"', _) => {
+                // To the closing quote; `\"` does not close.
+                let mut j = i + 1;
+                while let Some(&c) = bytes.get(j) {
+                    match (c, bytes.get(j + 1)) {
+                        (b'\\', Some(b'"')) => j += 2,
+                        (b'"', _) => break,
+                        _ => j += 1,
+                    }
+                }
+                Some(j + 1)
+            }
+            (b'/', Some(b'/')) => Some(
+                text.get(i..)
+                    .and_then(|t| t.find('\n'))
+                    .map_or(text.len(), |n| i + n),
+            ),
+            _ => None,
+        };
+        match skip_to {
+            Some(end) => {
+                plain.push(from..i);
+                (from, i) = (end, end);
+            }
+            None => i += 1,
+        }
+    }
+    plain.push(from..text.len());
+    plain
+        .into_iter()
+        .flat_map(|r| text.get(r).unwrap_or_default().split_whitespace())
+        .collect()
+}
+
+/// The identifiers of the file's message definitions (`BO_ <id>
+/// <name>:`, not a comment's or attribute's `BO_ <id>`), as written:
+/// with the extended flag (bit 31), and the message's name.
+fn defined_ids(text: &str) -> Vec<(u64, String)> {
+    let w = words(text);
+    let mut out = Vec::new();
+    for (i, word) in w.iter().enumerate() {
+        let at = |k: usize| w.get(i + k).copied().unwrap_or_default();
+        let digits = !at(1).is_empty() && at(1).bytes().all(|b| b.is_ascii_digit());
+        if *word != "BO_" || !digits || !(at(2).contains(':') || at(3).starts_with(':')) {
             continue;
         }
-        let Some(Ok(raw)) = words.next().map(str::parse::<u64>) else {
-            continue; // not a number: the parser reports it
+        let Ok(raw) = at(1).parse::<u64>() else {
+            continue; // too long: the parser reports it
         };
-        let message = words
-            .next()
-            .unwrap_or_default()
-            .trim_end_matches(':')
-            .to_owned();
+        let name = at(2).split(':').next().unwrap_or_default().to_owned();
+        out.push((raw, name));
+    }
+    out
+}
+
+/// Every `BO_` identifier fits its kind. Read from the text, since the
+/// parser cuts a standard id to 16 bits: `BO_ 217056256` (0x0CF00400
+/// without the extended flag) would become 0x400, another device's frame
+/// (wherever the statement stands: after another on the same line too).
+fn check_ids(text: &str) -> Result<(), DbcError> {
+    const EXTENDED: u64 = 1 << 31;
+    for (raw, message) in defined_ids(text) {
         let (kind, id, bits) = if raw & EXTENDED != 0 {
             ("Extended", raw & !EXTENDED, 29)
         } else {
