@@ -336,8 +336,10 @@ fn layouts_from_a_dbc_by_name() {
     // The shipped DBC under other names.
     let dbc = SHIPPED_DBC
         .replace("BO_ 272 Encoder:", "BO_ 273 Servo_Feedback:")
-        .replace(" Position :", " Angle :")
+        // The value type first: after " Position :" it would name a
+        // message 272 that is gone (cantools refuses that file).
         .replace("272 Position", "273 Angle")
+        .replace(" Position :", " Angle :")
         .replace("SIG_VALTYPE_ 272 Velocity", "SIG_VALTYPE_ 273 Velocity");
     let text = example()
         .replacen("id_offset = 0 ", "dbc = \"drive.dbc\"\nid_offset = 0 ", 1)

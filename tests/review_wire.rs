@@ -72,3 +72,48 @@ fn a_29_bit_id_without_the_flag_is_refused_after_another_statement_on_its_line()
     assert!(cantools(&path).get("error").is_none());
     dbc::check(&text).unwrap();
 }
+
+#[test]
+fn a_value_type_or_table_for_no_defined_message_is_refused_as_cantools_does() {
+    // 65808 is 0x10110: no message; the parser cut it to 0x110, so tbac
+    // read Encoder.Position as a float64 (cantools: "unused SIG_VALTYPE_
+    // entries"), and a VAL_ of 0x10140 as Status.State's table.
+    for (name, entry, words) in [
+        (
+            "valtype.dbc",
+            "SIG_VALTYPE_ 65808 Position : 2;",
+            "unused SIG_VALTYPE_ entries in DBC: SIG_VALTYPE_ 65808 Position",
+        ),
+        (
+            "val.dbc",
+            "VAL_ 65808 Position 2 \"running\" ;",
+            "unused VAL_ entries in DBC: VAL_ 65808 Position",
+        ),
+        (
+            "val_signal.dbc",
+            "VAL_ 272 Nope 2 \"running\" ;",
+            "unused VAL_ entries in DBC: VAL_ 272 Nope",
+        ),
+    ] {
+        let (path, text) = file(
+            name,
+            &format!("BO_ 272 Encoder: 8 A\n SG_ Position : 0|64@1- (1,0) [0|0] \"\" A\n\n{entry}\n"),
+        );
+        let theirs = cantools(&path);
+        let theirs = theirs["error"].as_str().unwrap_or_default();
+        let head = words.split(':').next().unwrap();
+        assert!(theirs.contains(head), "{name}: cantools says {theirs:?}");
+        let ours = dbc::check(&text).unwrap_err().to_string();
+        assert!(ours.starts_with(words), "{name}: {ours}");
+        let m = dbc::message(&[text], "Encoder");
+        assert!(m.is_err(), "{name}: {m:?}");
+    }
+    // The entries of a defined message and signal, extended ids included,
+    // are read.
+    let (path, text) = file(
+        "used.dbc",
+        "BO_ 2364539905 Ext: 8 A\n SG_ F : 0|32@1- (1,0) [0|0] \"\" A\n\nSIG_VALTYPE_ 2364539905 F : 1;\nVAL_ 2364539905 F 0 \"zero\" ;\n",
+    );
+    assert!(cantools(&path).get("error").is_none());
+    dbc::check(&text).unwrap();
+}

@@ -183,6 +183,20 @@ pub enum DbcError {
         /// Every code of the signal, in words.
         codes: &'static str,
     },
+    /// A `SIG_VALTYPE_` or `VAL_` entry for no signal of a message the
+    /// file defines (by its identifier as written). Worded as cantools
+    /// words it.
+    #[error(
+        "unused {entry} entries in DBC: {entry} {id} {signal} (no message {id} with a signal {signal})"
+    )]
+    Unused {
+        /// `SIG_VALTYPE_` or `VAL_`.
+        entry: &'static str,
+        /// The identifier as written.
+        id: String,
+        /// The signal.
+        signal: String,
+    },
     /// Two signals of one message share a name.
     #[error("signal name {signal:?} is used twice in message {message:?}: rename one")]
     DuplicateSignal {
@@ -532,6 +546,7 @@ fn parse(texts: &[String]) -> Result<Vec<Dbc>, DbcError> {
             check_ids(t)?;
             let dbc = Dbc::try_from(t.as_str()).map_err(|e| DbcError::Parse(format!("{e:?}")))?;
             check_names(&dbc)?;
+            check_references(t, &dbc)?;
             Ok(dbc)
         })
         .collect()
@@ -627,6 +642,41 @@ fn check_ids(text: &str) -> Result<(), DbcError> {
                 id,
                 bits,
                 message,
+            });
+        }
+    }
+    Ok(())
+}
+
+/// Every `SIG_VALTYPE_` and `VAL_` entry names a signal of a message
+/// the file defines, by its identifier as written. Read from the text:
+/// the parser cuts an id to 16 bits here too, so `SIG_VALTYPE_ 65808
+/// Position : 2;` (0x10110, no such message) would make 0x110's Position
+/// a float64, which cantools refuses as an unused entry.
+fn check_references(text: &str, dbc: &Dbc) -> Result<(), DbcError> {
+    let w = words(text);
+    for (i, word) in w.iter().enumerate() {
+        let at = |k: usize| w.get(i + k).copied().unwrap_or_default();
+        let entry = match *word {
+            "SIG_VALTYPE_" => "SIG_VALTYPE_",
+            "VAL_" => "VAL_",
+            _ => continue,
+        };
+        // `VAL_ <variable> …` describes an environment variable.
+        if at(1).is_empty() || !at(1).bytes().all(|b| b.is_ascii_digit()) {
+            continue;
+        }
+        let signal = at(2).trim_end_matches([':', ';']);
+        let used = at(1).parse::<u64>().is_ok_and(|raw| {
+            dbc.messages.iter().any(|m| {
+                u64::from(m.id.raw()) == raw && m.signals.iter().any(|s| s.name == signal)
+            })
+        });
+        if !used {
+            return Err(DbcError::Unused {
+                entry,
+                id: at(1).to_owned(),
+                signal: signal.to_owned(),
             });
         }
     }
