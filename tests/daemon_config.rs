@@ -404,7 +404,8 @@ fn reset_frames_are_heard_only_when_asked_for() {
     // A DBC without the message: named, with the key to set.
     let without: String = SHIPPED_DBC
         .lines()
-        .filter(|l| !l.contains("352") && !l.contains("ResetCounter"))
+        // Its CRC too, which would otherwise be Telemetry's last signal.
+        .filter(|l| !l.contains("352") && !l.contains("ResetCounter") && !l.contains("ResetRequestCrc"))
         .collect::<Vec<_>>()
         .join("\n");
     let dbc = |t: &str| t.replacen("id_offset = 0 ", "dbc = \"drive.dbc\"\nid_offset = 0 ", 1);
@@ -553,7 +554,13 @@ fn signals_must_fit_and_not_overlap() {
     );
     let (code, _, err) = check(&text, Some(&overlap));
     assert_eq!(code, 1, "{err}");
-    assert!(err.contains("overlaps frames.encoder.status"), "{err}");
+    // Refused with the file, as cantools refuses it.
+    assert!(
+        err.contains(
+            "frames.dbc = \"drive.dbc\": The signals EncoderCounter and EncoderStatus are overlapping in message Encoder"
+        ),
+        "{err}"
+    );
     let too_long = SHIPPED_DBC.replace(
         " SG_ ForceCounter : 72|8@1+",
         " SG_ ForceCounter : 124|8@1+",

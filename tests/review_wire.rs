@@ -117,3 +117,37 @@ fn a_value_type_or_table_for_no_defined_message_is_refused_as_cantools_does() {
     assert!(cantools(&path).get("error").is_none());
     dbc::check(&text).unwrap();
 }
+
+#[test]
+fn overlapping_signals_are_refused_as_cantools_does_but_between_pages() {
+    // A watched `Fault` inside the position: both read from one byte.
+    for (name, signals, words) in [
+        (
+            "overlap.dbc",
+            " SG_ Position : 0|32@1- (1,0) [0|0] \"\" A\n SG_ Fault : 24|8@1+ (1,0) [0|0] \"\" A\n",
+            "The signals Fault and Position are overlapping in message Encoder",
+        ),
+        (
+            "page_overlap.dbc",
+            " SG_ Page M : 0|8@1+ (1,0) [0|0] \"\" A\n SG_ P0 m0 : 8|32@1- (1,0) [0|0] \"\" A\n SG_ Plain : 32|8@1+ (1,0) [0|0] \"\" A\n",
+            "The signals Plain and P0 are overlapping in message Encoder",
+        ),
+    ] {
+        let (path, text) = file(name, &format!("BO_ 272 Encoder: 8 A\n{signals}"));
+        let theirs = cantools(&path);
+        let theirs = theirs["error"].as_str().unwrap_or_default();
+        assert!(theirs.contains(words), "{name}: cantools says {theirs:?}");
+        assert_eq!(
+            dbc::check(&text).unwrap_err().to_string(),
+            words,
+            "{name}"
+        );
+    }
+    // Pages of a multiplexer share their bits.
+    let (path, text) = file(
+        "pages.dbc",
+        "BO_ 272 Encoder: 8 A\n SG_ Page M : 0|8@1+ (1,0) [0|0] \"\" A\n SG_ P0 m0 : 8|32@1- (1,0) [0|0] \"\" A\n SG_ P1 m1 : 8|32@1- (1,0) [0|0] \"\" A\n SG_ Plain : 48|8@1+ (1,0) [0|0] \"\" A\n",
+    );
+    assert!(cantools(&path).get("error").is_none());
+    dbc::check(&text).unwrap();
+}

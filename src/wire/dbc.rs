@@ -164,6 +164,17 @@ pub enum DbcError {
         /// Signal.
         signal: String,
     },
+    /// Two signals of a message sharing bits (but two pages of a
+    /// multiplexer). Worded as cantools words it.
+    #[error("The signals {signal} and {other} are overlapping in message {message}")]
+    Overlapping {
+        /// Message.
+        message: String,
+        /// The later signal.
+        signal: String,
+        /// The earlier one it overlaps.
+        other: String,
+    },
     /// A value table (`VAL_`) of a signal tbac writes that contradicts
     /// what tbac writes: a reader of the bus would be told otherwise.
     #[error(
@@ -684,7 +695,8 @@ fn check_references(text: &str, dbc: &Dbc) -> Result<(), DbcError> {
 }
 
 /// Message names are distinct in the file, and signal names in each
-/// message; every signal fits its message.
+/// message; every signal fits its message, and no two share a bit (but
+/// two multiplexed ones, carried by pages).
 fn check_names(dbc: &Dbc) -> Result<(), DbcError> {
     let mut seen = std::collections::BTreeMap::new();
     for m in &dbc.messages {
@@ -696,6 +708,7 @@ fn check_names(dbc: &Dbc) -> Result<(), DbcError> {
             });
         }
         let mut signals = std::collections::BTreeSet::new();
+        let mut placed: Vec<(&str, [u64; 8], bool)> = Vec::new();
         for s in &m.signals {
             if !signals.insert(s.name.as_str()) {
                 return Err(DbcError::DuplicateSignal {
@@ -706,12 +719,27 @@ fn check_names(dbc: &Dbc) -> Result<(), DbcError> {
             // A signal past the payload could never be read (a watched
             // fault bit that never fires).
             let len = usize::try_from(m.size).unwrap_or(usize::MAX);
-            if !convert(dbc, m.id, s).fits(len) {
+            let signal = convert(dbc, m.id, s);
+            if !signal.fits(len) {
                 return Err(DbcError::DoesNotFit {
                     message: m.name.clone(),
                     signal: s.name.clone(),
                 });
             }
+            // Bits two signals share are read as both (a fault bit inside
+            // a position); only the pages of a multiplexer may share them.
+            let (mask, paged) = (signal.mask(len), multiplexed(s));
+            let other = placed.iter().find(|(_, m, p)| {
+                !(paged && *p) && m.iter().zip(&mask).any(|(a, b)| a & b != 0)
+            });
+            if let Some((other, _, _)) = other {
+                return Err(DbcError::Overlapping {
+                    message: m.name.clone(),
+                    signal: s.name.clone(),
+                    other: (*other).to_owned(),
+                });
+            }
+            placed.push((s.name.as_str(), mask, paged));
         }
     }
     Ok(())
