@@ -612,6 +612,29 @@ fn values(
     (out, words.join(", "))
 }
 
+/// A raw frame's identifier at `key`: `id_offset` added, checked to fit
+/// its width (sent or awaited, a frame of another width is no frame of
+/// the bus).
+fn raw_id_of(
+    cx: &Context<'_>,
+    key: &str,
+    raw_id: u32,
+    extended: Option<bool>,
+    p: &mut Problems,
+) -> FrameId {
+    let id = FrameId {
+        id: raw_id.saturating_add(cx.framing.id_offset),
+        extended: extended.unwrap_or(false),
+    };
+    p.check(
+        id.is_valid(),
+        &format!("{key}.id"),
+        format!("{:#x}", id.id),
+        "does not fit its width (11 or 29 bits)",
+    );
+    id
+}
+
 /// One frame to send.
 fn command(cx: &Context<'_>, key: &str, c: &RawCommand, p: &mut Problems) -> Option<Command> {
     let rtr = c.rtr.unwrap_or(false);
@@ -683,16 +706,7 @@ fn command(cx: &Context<'_>, key: &str, c: &RawCommand, p: &mut Problems) -> Opt
                     "not a key of a raw frame (id, data, extended, rtr, len); signal values need message = …",
                 );
             }
-            let id = FrameId {
-                id: raw_id.saturating_add(cx.framing.id_offset),
-                extended: c.extended.unwrap_or(false),
-            };
-            p.check(
-                id.is_valid(),
-                &format!("{key}.id"),
-                format!("{:#x}", id.id),
-                "does not fit its width (11 or 29 bits)",
-            );
+            let id = raw_id_of(cx, key, raw_id, c.extended, p);
             let frame = if rtr {
                 p.check(
                     c.data.is_none(),
@@ -772,10 +786,7 @@ fn expect(cx: &Context<'_>, key: &str, e: &RawCommand, p: &mut Problems) -> Opti
             })
         }
         (None, Some(raw_id)) => {
-            let id = FrameId {
-                id: raw_id.saturating_add(cx.framing.id_offset),
-                extended: e.extended.unwrap_or(false),
-            };
+            let id = raw_id_of(cx, key, raw_id, e.extended, p);
             let data = e.data.clone().unwrap_or_default();
             p.check(
                 data.len() <= 8,
@@ -907,6 +918,37 @@ mod tests {
             fd: false,
             period_s: 0.001,
             timer: true,
+        }
+    }
+
+    #[test]
+    fn a_raw_expect_whose_id_does_not_fit_its_width_is_refused() {
+        // As a raw command's: 0x900 is no standard identifier (the kernel's
+        // filter would pass 0x100 for it, and no reply ever matches).
+        for (id, extended, ok) in [
+            (0x900, None, false),
+            (0x2000_0000, Some(true), false),
+            (0x7FF, None, true),
+            (0x1FFF_FFFF, Some(true), true),
+        ] {
+            let raw = RawCommand {
+                id: Some(id),
+                extended,
+                data: Some(vec![0x60]),
+                ..RawCommand::default()
+            };
+            let mut p = Problems::default();
+            let key = "drive.commands.at_start[0].expect";
+            let _ = expect(&cx(), key, &raw, &mut p);
+            assert_eq!(p.0.is_empty(), ok, "{id:#x}: {:?}", p.0);
+            if !ok {
+                assert!(
+                    p.0.iter()
+                        .any(|e| e.contains(&format!("{key}.id")) && e.contains("width")),
+                    "{:?}",
+                    p.0
+                );
+            }
         }
     }
 
