@@ -151,3 +151,25 @@ fn overlapping_signals_are_refused_as_cantools_does_but_between_pages() {
     assert!(cantools(&path).get("error").is_none());
     dbc::check(&text).unwrap();
 }
+
+#[test]
+fn two_messages_of_one_id_are_refused_naming_both() {
+    // cantools keeps the last for the id: a frame of 0x110 is `Other`'s
+    // temperature to it, `Encoder`'s position to tbac.
+    let (path, text) = file(
+        "dupid.dbc",
+        "BO_ 272 Encoder: 8 A\n SG_ Position : 0|32@1- (1,0) [0|0] \"\" A\n\nBO_ 272 Other: 8 A\n SG_ Temp : 0|16@1- (1,0) [0|0] \"\" A\n",
+    );
+    let theirs = cantools(&path);
+    assert_eq!(theirs["messages"]["Other"]["id"], json!(0x110), "{theirs}");
+    assert_eq!(
+        dbc::check(&text).unwrap_err().to_string(),
+        "message id 0x110 is used twice in one DBC file (Encoder and Other): a reader by id reads one as the other (cantools keeps the last); give each its own"
+    );
+    // A standard and an extended 0x110 are two identifiers.
+    let (_, text) = file(
+        "two_kinds.dbc",
+        "BO_ 272 Encoder: 8 A\n SG_ Position : 0|32@1- (1,0) [0|0] \"\" A\n\nBO_ 2147483920 Other: 8 A\n SG_ Temp : 0|16@1- (1,0) [0|0] \"\" A\n",
+    );
+    dbc::check(&text).unwrap();
+}

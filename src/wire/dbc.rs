@@ -142,6 +142,19 @@ pub enum DbcError {
         /// The second's.
         second: FrameId,
     },
+    /// Two messages of one file share an identifier: a reader by
+    /// identifier reads one as the other (cantools keeps the last).
+    #[error(
+        "message id {id} is used twice in one DBC file ({first} and {second}): a reader by id reads one as the other (cantools keeps the last); give each its own"
+    )]
+    DuplicateId {
+        /// The identifier.
+        id: FrameId,
+        /// The first message's name.
+        first: String,
+        /// The second's.
+        second: String,
+    },
     /// A multiplexed signal for a role tbac reads or writes: it is valid
     /// only in frames whose multiplexer selects it, and tbac reads every
     /// frame of a message alike (a temperature page would become a
@@ -694,17 +707,28 @@ fn check_references(text: &str, dbc: &Dbc) -> Result<(), DbcError> {
     Ok(())
 }
 
-/// Message names are distinct in the file, and signal names in each
-/// message; every signal fits its message, and no two share a bit (but
+/// Message names and identifiers are distinct in the file, and signal
+/// names in each message; every signal fits its message, and no two share a bit (but
 /// two multiplexed ones, carried by pages).
 fn check_names(dbc: &Dbc) -> Result<(), DbcError> {
     let mut seen = std::collections::BTreeMap::new();
+    let mut ids = std::collections::BTreeMap::new();
     for m in &dbc.messages {
         if let Some(first) = seen.insert(m.name.as_str(), m.id) {
             return Err(DbcError::DuplicateMessage {
                 name: m.name.clone(),
                 first: frame_id(first),
                 second: frame_id(m.id),
+            });
+        }
+        // A reader by identifier (a bus analyser, cantools' decode) takes
+        // one of them for every frame of the id: the other's frames would
+        // be read as it.
+        if let Some(first) = ids.insert(frame_id(m.id), m.name.as_str()) {
+            return Err(DbcError::DuplicateId {
+                id: frame_id(m.id),
+                first: first.to_owned(),
+                second: m.name.clone(),
             });
         }
         let mut signals = std::collections::BTreeSet::new();
