@@ -405,7 +405,9 @@ fn reset_frames_are_heard_only_when_asked_for() {
     let without: String = SHIPPED_DBC
         .lines()
         // Its CRC too, which would otherwise be Telemetry's last signal.
-        .filter(|l| !l.contains("352") && !l.contains("ResetCounter") && !l.contains("ResetRequestCrc"))
+        .filter(|l| {
+            !l.contains("352") && !l.contains("ResetCounter") && !l.contains("ResetRequestCrc")
+        })
         .collect::<Vec<_>>()
         .join("\n");
     let dbc = |t: &str| t.replacen("id_offset = 0 ", "dbc = \"drive.dbc\"\nid_offset = 0 ", 1);

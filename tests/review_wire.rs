@@ -97,7 +97,9 @@ fn a_value_type_or_table_for_no_defined_message_is_refused_as_cantools_does() {
     ] {
         let (path, text) = file(
             name,
-            &format!("BO_ 272 Encoder: 8 A\n SG_ Position : 0|64@1- (1,0) [0|0] \"\" A\n\n{entry}\n"),
+            &format!(
+                "BO_ 272 Encoder: 8 A\n SG_ Position : 0|64@1- (1,0) [0|0] \"\" A\n\n{entry}\n"
+            ),
         );
         let theirs = cantools(&path);
         let theirs = theirs["error"].as_str().unwrap_or_default();
@@ -137,11 +139,7 @@ fn overlapping_signals_are_refused_as_cantools_does_but_between_pages() {
         let theirs = cantools(&path);
         let theirs = theirs["error"].as_str().unwrap_or_default();
         assert!(theirs.contains(words), "{name}: cantools says {theirs:?}");
-        assert_eq!(
-            dbc::check(&text).unwrap_err().to_string(),
-            words,
-            "{name}"
-        );
+        assert_eq!(dbc::check(&text).unwrap_err().to_string(), words, "{name}");
     }
     // Pages of a multiplexer share their bits.
     let (path, text) = file(

@@ -692,9 +692,9 @@ fn check_references(text: &str, dbc: &Dbc) -> Result<(), DbcError> {
         }
         let signal = at(2).trim_end_matches([':', ';']);
         let used = at(1).parse::<u64>().is_ok_and(|raw| {
-            dbc.messages.iter().any(|m| {
-                u64::from(m.id.raw()) == raw && m.signals.iter().any(|s| s.name == signal)
-            })
+            dbc.messages
+                .iter()
+                .any(|m| u64::from(m.id.raw()) == raw && m.signals.iter().any(|s| s.name == signal))
         });
         if !used {
             return Err(DbcError::Unused {
@@ -753,9 +753,9 @@ fn check_names(dbc: &Dbc) -> Result<(), DbcError> {
             // Bits two signals share are read as both (a fault bit inside
             // a position); only the pages of a multiplexer may share them.
             let (mask, paged) = (signal.mask(len), multiplexed(s));
-            let other = placed.iter().find(|(_, m, p)| {
-                !(paged && *p) && m.iter().zip(&mask).any(|(a, b)| a & b != 0)
-            });
+            let other = placed
+                .iter()
+                .find(|(_, m, p)| !(paged && *p) && m.iter().zip(&mask).any(|(a, b)| a & b != 0));
             if let Some((other, _, _)) = other {
                 return Err(DbcError::Overlapping {
                     message: m.name.clone(),
