@@ -171,3 +171,71 @@ fn two_messages_of_one_id_are_refused_naming_both() {
     );
     dbc::check(&text).unwrap();
 }
+
+/// `config/arm3.toml` on its own clock, with `sync_id` set per joint
+/// (`None`: left out) by name.
+fn arm_on_a_timer(syncs: [Option<&str>; 3]) -> String {
+    let root = Path::new(env!("CARGO_MANIFEST_DIR"));
+    let text = std::fs::read_to_string(root.join("config/arm3.toml")).unwrap();
+    let mut text = text.replacen("trigger = \"frame\" ", "trigger = \"timer\" ", 1);
+    for (offset, sync) in ["0x000", "0x100", "0x200"].iter().zip(syncs) {
+        if let Some(id) = sync {
+            let line = format!("id_offset = {offset}");
+            assert!(text.contains(&line), "{line}");
+            text = text.replacen(&line, &format!("sync_id = {id}\n{line}"), 1);
+        }
+    }
+    text
+}
+
+#[test]
+fn every_joint_must_take_the_one_sync_the_daemon_sends() {
+    let validate = |text: &str| {
+        tbac::config::RawDaemon::parse(text).unwrap().validate(
+            Path::new(env!("CARGO_MANIFEST_DIR"))
+                .join("config")
+                .as_path(),
+        )
+    };
+    // The same SYNC for all, or none: as before.
+    validate(&arm_on_a_timer([None, None, None])).unwrap();
+    validate(&arm_on_a_timer([
+        Some("0x080"),
+        Some("0x080"),
+        Some("0x080"),
+    ]))
+    .unwrap();
+    // The loop sends the first joint's SYNC only: the elbow's 0x081 (or a
+    // SYNC for the elbow alone) would never go out, and its drive, which
+    // answers a SYNC, would never send a sample.
+    for syncs in [
+        [Some("0x080"), Some("0x081"), Some("0x080")],
+        [None, Some("0x080"), None],
+    ] {
+        let e = validate(&arm_on_a_timer(syncs)).unwrap_err();
+        assert!(
+            e.iter().any(|e| e.contains("frames.sync_id")
+                && e.contains("elbow")
+                && e.contains("one SYNC")),
+            "{syncs:?}: {e:?}"
+        );
+    }
+}
+
+#[test]
+fn in_lock_step_no_sync_is_sent_and_the_joints_sync_ids_may_differ() {
+    // "frame" sends no SYNC: nothing awaits one.
+    let text = arm_on_a_timer([None, Some("0x081"), None]).replacen(
+        "trigger = \"timer\" ",
+        "trigger = \"frame\" ",
+        1,
+    );
+    tbac::config::RawDaemon::parse(&text)
+        .unwrap()
+        .validate(
+            Path::new(env!("CARGO_MANIFEST_DIR"))
+                .join("config")
+                .as_path(),
+        )
+        .unwrap();
+}

@@ -1208,6 +1208,25 @@ impl RawDaemon {
             }
         }
 
+        // On its own clock the loop sends one SYNC, the first joint's: a
+        // joint that awaits another (or one where the first has none)
+        // would never be sent it, and its drive would never answer.
+        let shown = |id: Option<FrameId>| id.map_or("none".to_owned(), |id| id.to_string());
+        let timer = matches!(trigger, Some(Trigger::Timer { .. }));
+        if let Some(first) = joints.first().filter(|_| timer) {
+            for j in joints.iter().skip(1) {
+                p.check(
+                    j.layouts.sync == first.layouts.sync,
+                    "frames.sync_id",
+                    format!("joint {:?}: {}", j.name, shown(j.layouts.sync)),
+                    &format!(
+                        "differs from joint {:?}'s ({}): the daemon sends one SYNC for every joint, the first's",
+                        first.name,
+                        shown(first.layouts.sync)
+                    ),
+                );
+            }
+        }
         if let Some(Trigger::Timer { sync_counter, .. }) = trigger {
             p.check(
                 sync_counter == 0 || joints.first().is_some_and(|j| j.layouts.sync.is_some()),
