@@ -239,3 +239,71 @@ fn in_lock_step_no_sync_is_sent_and_the_joints_sync_ids_may_differ() {
         )
         .unwrap();
 }
+
+/// `config/tbacd.toml` reading its layout from `dbc` (tbac.dbc changed).
+fn validate_with_dbc(name: &str, dbc: &str) -> Result<tbac::config::DaemonConfig, Vec<String>> {
+    let root = Path::new(env!("CARGO_MANIFEST_DIR"));
+    let (path, _) = file(name, "");
+    std::fs::write(&path, dbc).unwrap();
+    let text = std::fs::read_to_string(root.join("config/tbacd.toml"))
+        .unwrap()
+        .replacen(
+            "id_offset = 0 ",
+            &format!("dbc = {:?}\nid_offset = 0 ", path.display().to_string()),
+            1,
+        );
+    tbac::config::RawDaemon::parse(&text)
+        .unwrap()
+        .validate(root.join("config").as_path())
+}
+
+#[test]
+fn the_status_signals_must_carry_every_code_the_daemon_writes() {
+    let shipped =
+        std::fs::read_to_string(Path::new(env!("CARGO_MANIFEST_DIR")).join("config/tbac.dbc"))
+            .unwrap();
+    validate_with_dbc("status_ok.dbc", &shipped).unwrap();
+    // A 1-bit state says 0, "starting", for the fault (2); a 4-bit fault
+    // code says 4 (no fresh encoder sample) for 20 (another joint
+    // faulted); a scaled or signed one reads otherwise.
+    for (name, from, to, key) in [
+        (
+            "state_bit.dbc",
+            " SG_ State : 0|8@1+ (1,0)",
+            " SG_ State : 0|1@1+ (1,0)",
+            "frames.status.state",
+        ),
+        (
+            "code_nibble.dbc",
+            " SG_ FaultCode : 8|8@1+ (1,0)",
+            " SG_ FaultCode : 8|4@1+ (1,0)",
+            "frames.status.fault_code",
+        ),
+        (
+            "code_scaled.dbc",
+            " SG_ FaultCode : 8|8@1+ (1,0)",
+            " SG_ FaultCode : 8|8@1+ (0.5,0)",
+            "frames.status.fault_code",
+        ),
+        (
+            "code_signed.dbc",
+            " SG_ FaultCode : 8|8@1+ (1,0)",
+            " SG_ FaultCode : 8|5@1- (1,0)",
+            "frames.status.fault_code",
+        ),
+    ] {
+        assert!(shipped.contains(from), "{from}");
+        let e = validate_with_dbc(name, &shipped.replacen(from, to, 1)).unwrap_err();
+        assert!(
+            e.iter().any(|e| e.starts_with(key) && e.contains("codes")),
+            "{name}: {e:?}"
+        );
+    }
+    // Five bits hold every fault code (up to 22).
+    let five = shipped.replacen(
+        " SG_ FaultCode : 8|8@1+ (1,0)",
+        " SG_ FaultCode : 8|5@1+ (1,0)",
+        1,
+    );
+    validate_with_dbc("code_five.dbc", &five).unwrap();
+}

@@ -2282,6 +2282,40 @@ fn check_layouts(prefix: &str, l: &Layouts, p: &mut Problems) {
             );
         }
     }
+    // The status frame's codes are written raw: a reader must read each
+    // back as itself (a 1-bit state says 0, "starting", for the fault; a
+    // 4-bit fault code 4 for 20).
+    let largest = (1..=u8::MAX)
+        .filter(|&c| crate::safety::Fault::meaning(c).is_some())
+        .max()
+        .unwrap_or(u8::MAX);
+    for (sig, s, most, codes) in [
+        (
+            "state",
+            l.status.state,
+            crate::wire::DaemonState::Stopped as u64,
+            "the state codes",
+        ),
+        (
+            "fault_code",
+            l.status.fault_code,
+            u64::from(largest),
+            "the fault codes",
+        ),
+    ] {
+        let bits = u64::BITS - most.leading_zeros();
+        p.check(
+            s.kind == crate::wire::Kind::Unsigned
+                && u32::from(s.length) >= bits
+                && s.scale == 1.0
+                && s.offset == 0.0,
+            &format!("{prefix}frames.status.{sig}"),
+            s,
+            &format!(
+                "must be unsigned, scale 1, offset 0, at least {bits} bits: {codes} 0 … {most} are written raw, and a reader must read them as they are"
+            ),
+        );
+    }
     let f = &l.force;
     let forces = usize::from(f.a.force.is_some())
         + usize::from(f.b.is_some_and(|b| b.force.is_some()))
