@@ -2282,34 +2282,38 @@ fn check_layouts(prefix: &str, l: &Layouts, p: &mut Problems) {
             );
         }
     }
-    // The status frame's codes are written raw: a reader must read each
-    // back as itself (a 1-bit state says 0, "starting", for the fault; a
-    // 4-bit fault code 4 for 20).
+    // The status frame's codes and the enable bit are written raw: a
+    // reader must read each back as itself (a 1-bit state says 0,
+    // "starting", for the fault; a 4-bit fault code 4 for 20).
     let largest = (1..=u8::MAX)
         .filter(|&c| crate::safety::Fault::meaning(c).is_some())
         .max()
         .unwrap_or(u8::MAX);
-    for (sig, s, most, codes) in [
+    let written = [
         (
-            "state",
-            l.status.state,
+            "status.state",
+            Some(l.status.state),
             crate::wire::DaemonState::Stopped as u64,
             "the state codes",
         ),
         (
-            "fault_code",
-            l.status.fault_code,
+            "status.fault_code",
+            Some(l.status.fault_code),
             u64::from(largest),
             "the fault codes",
         ),
-    ] {
+        // Read with an offset, 0 (disabled) would be a drive's "enabled".
+        ("torque.enable", l.torque.enable, 1, "the enable values"),
+    ];
+    for (sig, s, most, codes) in written {
+        let Some(s) = s else { continue };
         let bits = u64::BITS - most.leading_zeros();
         p.check(
             s.kind == crate::wire::Kind::Unsigned
                 && u32::from(s.length) >= bits
                 && s.scale == 1.0
                 && s.offset == 0.0,
-            &format!("{prefix}frames.status.{sig}"),
+            &format!("{prefix}frames.{sig}"),
             s,
             &format!(
                 "must be unsigned, scale 1, offset 0, at least {bits} bits: {codes} 0 … {most} are written raw, and a reader must read them as they are"
