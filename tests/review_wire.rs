@@ -11,6 +11,9 @@ use std::path::{Path, PathBuf};
 use std::process::{Command, Stdio};
 use tbac::wire::dbc;
 
+#[path = "support/examples.rs"]
+mod examples;
+
 /// A DBC of `messages` after a minimal header, written to a file of the
 /// test's own.
 fn file(name: &str, messages: &str) -> (PathBuf, String) {
@@ -306,4 +309,49 @@ fn the_status_signals_must_carry_every_code_the_daemon_writes() {
         1,
     );
     validate_with_dbc("code_five.dbc", &five).unwrap();
+}
+
+#[test]
+fn a_split_force_pairs_by_counters_of_one_width_only() {
+    // With a counter in both frames the halves pair by equal counters: an
+    // 8-bit one in A and the 16-bit sample number in B agree only until
+    // A's wraps (256 samples), and every sample after would be refused.
+    let dir = std::env::temp_dir().join(format!("tbac-review-split-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    let text = examples::odrive_example(&dir);
+    let ati = dir.join("ati-netft.dbc");
+    let dbc = std::fs::read_to_string(&ati).unwrap();
+    let from = " SG_ Ty : 48|16@1- (0.001,0) [-32.768|32.767] \"Nm\" Master";
+    assert!(dbc.contains(from));
+    let validate = |b_bits: u8| {
+        let with_a = dbc
+            .replacen(
+                from,
+                " SG_ Ty : 48|8@1- (0.1,0) [-12.8|12.7] \"Nm\" Master\n SG_ SeqA : 56|8@1+ (1,0) [0|0] \"\" Master",
+                1,
+            )
+            .replacen(
+                " SG_ SampleNumber : 48|16@1+ (1,0) [0|65535]",
+                &format!(" SG_ SampleNumber : 48|{b_bits}@1+ (1,0) [0|0]"),
+                1,
+            );
+        std::fs::write(&ati, with_a).unwrap();
+        let text = text.replacen(
+            "message = \"SampleA\"",
+            "message = \"SampleA\"\ncounter = \"SeqA\"",
+            1,
+        );
+        tbac::config::RawDaemon::parse(&text)
+            .unwrap()
+            .validate(&dir)
+    };
+    let e = validate(16).unwrap_err();
+    assert!(
+        e.iter()
+            .any(|e| e.starts_with("frames.force_b.counter") && e.contains("8 bits")),
+        "{e:?}"
+    );
+    // Counters of one width pair for ever.
+    validate(8).unwrap();
+    let _ = std::fs::remove_dir_all(&dir);
 }

@@ -2338,6 +2338,20 @@ fn check_layouts(prefix: &str, l: &Layouts, p: &mut Problems) {
             "the two parts must make at most 64 bits",
         );
     }
+    // Halves with a counter each pair by equal counters (ForceAssembler):
+    // counters of two widths stop being equal once the narrower wraps,
+    // and every sample after would be refused.
+    if let (Some(a), Some(b)) = (f.a.counter, f.b.and_then(|b| b.counter)) {
+        p.check(
+            a.length == b.length,
+            &format!("{prefix}frames.force_b.counter"),
+            format!("{} bits", b.length),
+            &format!(
+                "differs from frames.force.counter's {} bits: the halves pair by equal counters, which two widths are not once the narrower wraps",
+                a.length
+            ),
+        );
+    }
     p.check(
         forces == 1,
         &format!("{prefix}frames.force"),
