@@ -1208,6 +1208,25 @@ impl RawDaemon {
             }
         }
 
+        // On its own clock the loop sends one SYNC, the first joint's: a
+        // joint that awaits another (or one where the first has none)
+        // would never be sent it, and its drive would never answer.
+        let shown = |id: Option<FrameId>| id.map_or("none".to_owned(), |id| id.to_string());
+        let timer = matches!(trigger, Some(Trigger::Timer { .. }));
+        if let Some(first) = joints.first().filter(|_| timer) {
+            for j in joints.iter().skip(1) {
+                p.check(
+                    j.layouts.sync == first.layouts.sync,
+                    "frames.sync_id",
+                    format!("joint {:?}: {}", j.name, shown(j.layouts.sync)),
+                    &format!(
+                        "differs from joint {:?}'s ({}): the daemon sends one SYNC for every joint, the first's",
+                        first.name,
+                        shown(first.layouts.sync)
+                    ),
+                );
+            }
+        }
         if let Some(Trigger::Timer { sync_counter, .. }) = trigger {
             p.check(
                 sync_counter == 0 || joints.first().is_some_and(|j| j.layouts.sync.is_some()),
@@ -2263,6 +2282,44 @@ fn check_layouts(prefix: &str, l: &Layouts, p: &mut Problems) {
             );
         }
     }
+    // The status frame's codes and the enable bit are written raw: a
+    // reader must read each back as itself (a 1-bit state says 0,
+    // "starting", for the fault; a 4-bit fault code 4 for 20).
+    let largest = (1..=u8::MAX)
+        .filter(|&c| crate::safety::Fault::meaning(c).is_some())
+        .max()
+        .unwrap_or(u8::MAX);
+    let written = [
+        (
+            "status.state",
+            Some(l.status.state),
+            crate::wire::DaemonState::Stopped as u64,
+            "the state codes",
+        ),
+        (
+            "status.fault_code",
+            Some(l.status.fault_code),
+            u64::from(largest),
+            "the fault codes",
+        ),
+        // Read with an offset, 0 (disabled) would be a drive's "enabled".
+        ("torque.enable", l.torque.enable, 1, "the enable values"),
+    ];
+    for (sig, s, most, codes) in written {
+        let Some(s) = s else { continue };
+        let bits = u64::BITS - most.leading_zeros();
+        p.check(
+            s.kind == crate::wire::Kind::Unsigned
+                && u32::from(s.length) >= bits
+                && s.scale == 1.0
+                && s.offset == 0.0,
+            &format!("{prefix}frames.{sig}"),
+            s,
+            &format!(
+                "must be unsigned, scale 1, offset 0, at least {bits} bits: {codes} 0 … {most} are written raw, and a reader must read them as they are"
+            ),
+        );
+    }
     let f = &l.force;
     let forces = usize::from(f.a.force.is_some())
         + usize::from(f.b.is_some_and(|b| b.force.is_some()))
@@ -2279,6 +2336,20 @@ fn check_layouts(prefix: &str, l: &Layouts, p: &mut Problems) {
             &format!("{prefix}frames.force_split"),
             format!("{} + {} bits", x.high.length, x.low.length),
             "the two parts must make at most 64 bits",
+        );
+    }
+    // Halves with a counter each pair by equal counters (ForceAssembler):
+    // counters of two widths stop being equal once the narrower wraps,
+    // and every sample after would be refused.
+    if let (Some(a), Some(b)) = (f.a.counter, f.b.and_then(|b| b.counter)) {
+        p.check(
+            a.length == b.length,
+            &format!("{prefix}frames.force_b.counter"),
+            format!("{} bits", b.length),
+            &format!(
+                "differs from frames.force.counter's {} bits: the halves pair by equal counters, which two widths are not once the narrower wraps",
+                a.length
+            ),
         );
     }
     p.check(

@@ -142,6 +142,19 @@ pub enum DbcError {
         /// The second's.
         second: FrameId,
     },
+    /// Two messages of one file share an identifier: a reader by
+    /// identifier reads one as the other (cantools keeps the last).
+    #[error(
+        "message id {id} is used twice in one DBC file ({first} and {second}): a reader by id reads one as the other (cantools keeps the last); give each its own"
+    )]
+    DuplicateId {
+        /// The identifier.
+        id: FrameId,
+        /// The first message's name.
+        first: String,
+        /// The second's.
+        second: String,
+    },
     /// A multiplexed signal for a role tbac reads or writes: it is valid
     /// only in frames whose multiplexer selects it, and tbac reads every
     /// frame of a message alike (a temperature page would become a
@@ -164,6 +177,17 @@ pub enum DbcError {
         /// Signal.
         signal: String,
     },
+    /// Two signals of a message sharing bits (but two pages of a
+    /// multiplexer). Worded as cantools words it.
+    #[error("The signals {signal} and {other} are overlapping in message {message}")]
+    Overlapping {
+        /// Message.
+        message: String,
+        /// The later signal.
+        signal: String,
+        /// The earlier one it overlaps.
+        other: String,
+    },
     /// A value table (`VAL_`) of a signal tbac writes that contradicts
     /// what tbac writes: a reader of the bus would be told otherwise.
     #[error(
@@ -182,6 +206,20 @@ pub enum DbcError {
         meaning: &'static str,
         /// Every code of the signal, in words.
         codes: &'static str,
+    },
+    /// A `SIG_VALTYPE_` or `VAL_` entry for no signal of a message the
+    /// file defines (by its identifier as written). Worded as cantools
+    /// words it.
+    #[error(
+        "unused {entry} entries in DBC: {entry} {id} {signal} (no message {id} with a signal {signal})"
+    )]
+    Unused {
+        /// `SIG_VALTYPE_` or `VAL_`.
+        entry: &'static str,
+        /// The identifier as written.
+        id: String,
+        /// The signal.
+        signal: String,
     },
     /// Two signals of one message share a name.
     #[error("signal name {signal:?} is used twice in message {message:?}: rename one")]
@@ -532,6 +570,7 @@ fn parse(texts: &[String]) -> Result<Vec<Dbc>, DbcError> {
             check_ids(t)?;
             let dbc = Dbc::try_from(t.as_str()).map_err(|e| DbcError::Parse(format!("{e:?}")))?;
             check_names(&dbc)?;
+            check_references(t, &dbc)?;
             Ok(dbc)
         })
         .collect()
@@ -544,24 +583,78 @@ pub fn check(text: &str) -> Result<(), DbcError> {
     parse(&[text.to_owned()]).map(|_| ())
 }
 
-/// Every `BO_` identifier fits its kind. Read from the text, since the
-/// parser cuts a standard id to 16 bits: `BO_ 217056256` (0x0CF00400
-/// without the extended flag) would become 0x400, another device's frame.
-fn check_ids(text: &str) -> Result<(), DbcError> {
-    const EXTENDED: u64 = 1 << 31;
-    for line in text.lines() {
-        let mut words = line.split_whitespace();
-        if words.next() != Some("BO_") {
+/// The file's words outside its strings (`"…"`, with `\"` inside) and
+/// `//` comments, as the parser's grammar reads them: statements may
+/// follow one another on a line, so a check of the text cannot go by
+/// lines.
+fn words(text: &str) -> Vec<&str> {
+    let bytes = text.as_bytes();
+    // The byte ranges outside strings and comments.
+    let (mut plain, mut from, mut i) = (Vec::new(), 0, 0);
+    while let Some(&b) = bytes.get(i) {
+        let skip_to = match (b, bytes.get(i + 1)) {
+            (b'"', _) => {
+                // To the closing quote; `\"` does not close.
+                let mut j = i + 1;
+                while let Some(&c) = bytes.get(j) {
+                    match (c, bytes.get(j + 1)) {
+                        (b'\\', Some(b'"')) => j += 2,
+                        (b'"', _) => break,
+                        _ => j += 1,
+                    }
+                }
+                Some(j + 1)
+            }
+            (b'/', Some(b'/')) => Some(
+                text.get(i..)
+                    .and_then(|t| t.find('\n'))
+                    .map_or(text.len(), |n| i + n),
+            ),
+            _ => None,
+        };
+        match skip_to {
+            Some(end) => {
+                plain.push(from..i);
+                (from, i) = (end, end);
+            }
+            None => i += 1,
+        }
+    }
+    plain.push(from..text.len());
+    plain
+        .into_iter()
+        .flat_map(|r| text.get(r).unwrap_or_default().split_whitespace())
+        .collect()
+}
+
+/// The identifiers of the file's message definitions (`BO_ <id>
+/// <name>:`, not a comment's or attribute's `BO_ <id>`), as written:
+/// with the extended flag (bit 31), and the message's name.
+fn defined_ids(text: &str) -> Vec<(u64, String)> {
+    let w = words(text);
+    let mut out = Vec::new();
+    for (i, word) in w.iter().enumerate() {
+        let at = |k: usize| w.get(i + k).copied().unwrap_or_default();
+        let digits = !at(1).is_empty() && at(1).bytes().all(|b| b.is_ascii_digit());
+        if *word != "BO_" || !digits || !(at(2).contains(':') || at(3).starts_with(':')) {
             continue;
         }
-        let Some(Ok(raw)) = words.next().map(str::parse::<u64>) else {
-            continue; // not a number: the parser reports it
+        let Ok(raw) = at(1).parse::<u64>() else {
+            continue; // too long: the parser reports it
         };
-        let message = words
-            .next()
-            .unwrap_or_default()
-            .trim_end_matches(':')
-            .to_owned();
+        let name = at(2).split(':').next().unwrap_or_default().to_owned();
+        out.push((raw, name));
+    }
+    out
+}
+
+/// Every `BO_` identifier fits its kind. Read from the text, since the
+/// parser cuts a standard id to 16 bits: `BO_ 217056256` (0x0CF00400
+/// without the extended flag) would become 0x400, another device's frame
+/// (wherever the statement stands: after another on the same line too).
+fn check_ids(text: &str) -> Result<(), DbcError> {
+    const EXTENDED: u64 = 1 << 31;
+    for (raw, message) in defined_ids(text) {
         let (kind, id, bits) = if raw & EXTENDED != 0 {
             ("Extended", raw & !EXTENDED, 29)
         } else {
@@ -579,10 +672,47 @@ fn check_ids(text: &str) -> Result<(), DbcError> {
     Ok(())
 }
 
-/// Message names are distinct in the file, and signal names in each
-/// message; every signal fits its message.
+/// Every `SIG_VALTYPE_` and `VAL_` entry names a signal of a message
+/// the file defines, by its identifier as written. Read from the text:
+/// the parser cuts an id to 16 bits here too, so `SIG_VALTYPE_ 65808
+/// Position : 2;` (0x10110, no such message) would make 0x110's Position
+/// a float64, which cantools refuses as an unused entry.
+fn check_references(text: &str, dbc: &Dbc) -> Result<(), DbcError> {
+    let w = words(text);
+    for (i, word) in w.iter().enumerate() {
+        let at = |k: usize| w.get(i + k).copied().unwrap_or_default();
+        let entry = match *word {
+            "SIG_VALTYPE_" => "SIG_VALTYPE_",
+            "VAL_" => "VAL_",
+            _ => continue,
+        };
+        // `VAL_ <variable> …` describes an environment variable.
+        if at(1).is_empty() || !at(1).bytes().all(|b| b.is_ascii_digit()) {
+            continue;
+        }
+        let signal = at(2).trim_end_matches([':', ';']);
+        let used = at(1).parse::<u64>().is_ok_and(|raw| {
+            dbc.messages
+                .iter()
+                .any(|m| u64::from(m.id.raw()) == raw && m.signals.iter().any(|s| s.name == signal))
+        });
+        if !used {
+            return Err(DbcError::Unused {
+                entry,
+                id: at(1).to_owned(),
+                signal: signal.to_owned(),
+            });
+        }
+    }
+    Ok(())
+}
+
+/// Message names and identifiers are distinct in the file, and signal
+/// names in each message; every signal fits its message, and no two share a bit (but
+/// two multiplexed ones, carried by pages).
 fn check_names(dbc: &Dbc) -> Result<(), DbcError> {
     let mut seen = std::collections::BTreeMap::new();
+    let mut ids = std::collections::BTreeMap::new();
     for m in &dbc.messages {
         if let Some(first) = seen.insert(m.name.as_str(), m.id) {
             return Err(DbcError::DuplicateMessage {
@@ -591,7 +721,18 @@ fn check_names(dbc: &Dbc) -> Result<(), DbcError> {
                 second: frame_id(m.id),
             });
         }
+        // A reader by identifier (a bus analyser, cantools' decode) takes
+        // one of them for every frame of the id: the other's frames would
+        // be read as it.
+        if let Some(first) = ids.insert(frame_id(m.id), m.name.as_str()) {
+            return Err(DbcError::DuplicateId {
+                id: frame_id(m.id),
+                first: first.to_owned(),
+                second: m.name.clone(),
+            });
+        }
         let mut signals = std::collections::BTreeSet::new();
+        let mut placed: Vec<(&str, [u64; 8], bool)> = Vec::new();
         for s in &m.signals {
             if !signals.insert(s.name.as_str()) {
                 return Err(DbcError::DuplicateSignal {
@@ -602,12 +743,27 @@ fn check_names(dbc: &Dbc) -> Result<(), DbcError> {
             // A signal past the payload could never be read (a watched
             // fault bit that never fires).
             let len = usize::try_from(m.size).unwrap_or(usize::MAX);
-            if !convert(dbc, m.id, s).fits(len) {
+            let signal = convert(dbc, m.id, s);
+            if !signal.fits(len) {
                 return Err(DbcError::DoesNotFit {
                     message: m.name.clone(),
                     signal: s.name.clone(),
                 });
             }
+            // Bits two signals share are read as both (a fault bit inside
+            // a position); only the pages of a multiplexer may share them.
+            let (mask, paged) = (signal.mask(len), multiplexed(s));
+            let other = placed
+                .iter()
+                .find(|(_, m, p)| !(paged && *p) && m.iter().zip(&mask).any(|(a, b)| a & b != 0));
+            if let Some((other, _, _)) = other {
+                return Err(DbcError::Overlapping {
+                    message: m.name.clone(),
+                    signal: s.name.clone(),
+                    other: (*other).to_owned(),
+                });
+            }
+            placed.push((s.name.as_str(), mask, paged));
         }
     }
     Ok(())
