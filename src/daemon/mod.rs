@@ -645,9 +645,12 @@ impl JointLoop {
             // The drive's own fault too, by the edge of controlword bit 7.
             d.reset();
         }
-        // Restart bumplessly at the next measured position; a split force
-        // sample's first half is of before.
+        // Restart bumplessly at the next measured position, a soft start
+        // ramping in from zero again (a reset in the cycle after a
+        // torque-side fault comes before any cycle that would restart the
+        // ramp); a split force sample's first half is of before.
         self.controller = None;
+        self.running_cycles = 0;
         self.force_asm = ForceAssembler::default();
         self.encoder_seq.reset();
         self.force_seq.reset();

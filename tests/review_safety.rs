@@ -1,0 +1,98 @@
+//! Review of the monitor, the joint cycle and the run loop: each test a
+//! scenario a fresh review found, the safe behaviour asserted.
+
+// Helpers outside #[test] functions unwrap and panic too: that fails the test.
+#![allow(clippy::unwrap_used, clippy::panic)]
+
+use std::path::Path;
+use tbac::config::{DaemonConfig, RawDaemon};
+use tbac::daemon::JointLoop;
+use tbac::wire::{DaemonState, EncoderSample, ForceSample};
+
+const T: f64 = 0.001;
+
+/// config/vcan.toml with `edit` applied to its text.
+fn vcan(edit: impl Fn(String) -> String) -> DaemonConfig {
+    let root = Path::new(env!("CARGO_MANIFEST_DIR"));
+    let text = edit(std::fs::read_to_string(root.join("config/vcan.toml")).unwrap());
+    RawDaemon::parse(&text).unwrap().validate(root).unwrap()
+}
+
+/// Feeds a force sample of `f_nm` and an encoder sample at `q_rad`, both
+/// with `counter`, then runs one stepping cycle; the torque sent [Nm].
+fn step(j: &mut JointLoop, q_rad: f64, f_nm: f64, counter: u64) -> f64 {
+    let l = *j.layouts();
+    let (force, _) = l
+        .force
+        .encode(&ForceSample {
+            force_nm: f_nm,
+            status: 0,
+            counter: Some(counter),
+        })
+        .unwrap();
+    let enc = l
+        .encoder
+        .encode(&EncoderSample {
+            position_rad: q_rad,
+            velocity_rad_s: Some(0.0),
+            status: 0,
+            counter: Some(counter),
+        })
+        .unwrap();
+    j.accept(&force, None).unwrap();
+    j.accept(&enc, None).unwrap();
+    j.cycle(counter, None, false, None, true)
+        .unwrap()
+        .record
+        .tau
+}
+
+#[test]
+fn a_soft_start_ramps_in_after_a_reset_the_cycle_after_a_torque_fault() {
+    // soft_start over 50 ms; a torque-side fault (the rate) leaves every
+    // input healthy, so a reset in the next cycle is taken at once, with
+    // 2 Nm on the sensor. The force must still ramp in from zero: inside
+    // cPABC's dead band (0.2 Nm) for the first cycles, so zero torque.
+    let cfg = vcan(|t| {
+        t.replacen("torque_rate_max = 20000.0", "torque_rate_max = 1000.0", 1)
+            .replacen(
+                "reset_with_force = \"refuse\"",
+                "reset_with_force = \"soft_start\"\nsoft_start_s = 0.05",
+                1,
+            )
+    });
+    let mut j = JointLoop::new(&cfg.joints[0], T);
+    let mut k = 0u64;
+    // Running long past the soft start's 50 cycles.
+    while k < 200 {
+        k += 1;
+        step(&mut j, 0.0, 0.0, k);
+    }
+    assert_eq!(j.monitor().state(), DaemonState::Running);
+    // A jump of 1 mrad in one period: the torque's rate latches.
+    k += 1;
+    step(&mut j, 0.001, 0.0, k);
+    assert!(
+        matches!(
+            j.monitor().fault(),
+            Some(tbac::safety::Fault::TorqueRate(_))
+        ),
+        "{:?}",
+        j.monitor().fault()
+    );
+    // The reset at the start of the next cycle (the run loop weighs
+    // resets before the joints' cycles), a 2 Nm hand on the sensor.
+    j.reset().unwrap();
+    let mut after = Vec::new();
+    for _ in 0..5 {
+        k += 1;
+        after.push(step(&mut j, 0.001, 2.0, k));
+    }
+    assert_eq!(
+        j.monitor().state(),
+        DaemonState::Running,
+        "{:?} {after:?}",
+        j.monitor().fault()
+    );
+    assert!(after.iter().all(|t| t.abs() < 1e-9), "{after:?}");
+}
