@@ -96,3 +96,83 @@ fn a_soft_start_ramps_in_after_a_reset_the_cycle_after_a_torque_fault() {
     );
     assert!(after.iter().all(|t| t.abs() < 1e-9), "{after:?}");
 }
+
+/// config/examples/odrive.toml's joint: the ODrive's estimates asked by
+/// an RTR, the Net F/T's sample (two frames) by a request; its loop.
+fn odrive() -> JointLoop {
+    let dir = Path::new(env!("CARGO_MANIFEST_DIR")).join("config/examples");
+    let text = std::fs::read_to_string(dir.join("odrive.toml")).unwrap();
+    let cfg = RawDaemon::parse(&text).unwrap().validate(&dir).unwrap();
+    JointLoop::new(&cfg.joints[0], cfg.period_s)
+}
+
+/// Feeds the ODrive's estimates at 0 rad (if `encoder`) and the Net F/T's
+/// sample `counter` of `f_nm` (if given), answering this tick's requests.
+fn answer(j: &mut JointLoop, encoder: bool, force: Option<(f64, u64)>) {
+    let l = *j.layouts();
+    if encoder {
+        let e = l
+            .encoder
+            .encode(&EncoderSample {
+                position_rad: 0.0,
+                velocity_rad_s: Some(0.0),
+                status: 0,
+                counter: None,
+            })
+            .unwrap();
+        j.accept(&e, None).unwrap();
+    }
+    if let Some((f_nm, counter)) = force {
+        let (a, b) = l
+            .force
+            .encode(&ForceSample {
+                force_nm: f_nm,
+                status: 0,
+                counter: Some(counter),
+            })
+            .unwrap();
+        for f in [a, b.unwrap()] {
+            j.accept(&f, None).unwrap();
+        }
+    }
+}
+
+#[test]
+fn a_tare_is_weighed_by_the_newest_force_sample_not_one_before_it() {
+    use tbac::safety::{Fault, StartLatch, TareRefused};
+    // A joint whose devices answer requests: a tick in which only the
+    // force answered is a watchdog tick, and the answer waits for the
+    // cycle that steps on it. The tare (SIGUSR2, or a reset's) must not
+    // be weighed by the sample before it: a hand of 5 Nm came in it.
+    let mut j = odrive();
+    let mut k = 0u64;
+    while j.monitor().state() != DaemonState::Running {
+        assert!(k < 50, "{:?}", j.monitor().fault());
+        k += 1;
+        j.asked();
+        answer(&mut j, true, Some((0.0, k)));
+        assert!(j.sampled());
+        j.cycle(k, None, false, None, true).unwrap();
+    }
+    j.latch(Fault::Start(StartLatch::Policy));
+    k += 1;
+    j.asked();
+    answer(&mut j, true, Some((0.0, k)));
+    j.cycle(k, None, false, None, true).unwrap();
+    assert_eq!(j.monitor().may_tare(), Ok(()), "faulted, torque off, 0 Nm");
+    // The force answers with 5 Nm on it, the encoder is late: a tick.
+    k += 1;
+    j.asked();
+    answer(&mut j, false, Some((5.0, k)));
+    assert!(!j.sampled());
+    j.cycle(k, None, false, None, false).unwrap();
+    let tare = j.monitor().may_tare();
+    assert!(
+        matches!(
+            tare,
+            Err(TareRefused::ForceStale | TareRefused::ForceActing { .. })
+        ),
+        "{tare:?}"
+    );
+    assert!(j.monitor().tare_force().is_err());
+}

@@ -156,7 +156,8 @@ pub enum TareRefused {
     NotFaulted,
     /// Faulted, but its torque is still ramping down.
     TorqueOn,
-    /// No fresh force sample: the force the tare would zero is not known.
+    /// No fresh force sample (or a newer one waits unchecked for its
+    /// cycle): the force the tare would zero is not known.
     ForceStale,
     /// |f| over `safety.tare_force_max`: a hand or a load may be on the
     /// sensor, and would become its zero.
@@ -495,6 +496,10 @@ pub struct Monitor {
     sensor_warnings: u64,
     /// Samples waiting for their cycle ([`Monitor::hold`]).
     held: [bool; 2],
+    /// A newer force sample than the last checked one waits for its cycle
+    /// (held at the last [`Monitor::observe`]): the force now is not the
+    /// one the monitor knows, and no tare is weighed by the older one.
+    force_held: bool,
     /// The speed the last two encoder samples implied [rad/s].
     last_speed: Option<f64>,
     /// Whether the drive may be given torque (a CiA 402 drive in
@@ -524,6 +529,7 @@ impl Monitor {
             drive_warnings: 0,
             sensor_warnings: 0,
             held: [false; 2],
+            force_held: false,
             last_speed: None,
             drive_ready: true,
         }
@@ -705,6 +711,7 @@ impl Monitor {
             }
         };
         let held = std::mem::take(&mut self.held);
+        self.force_held = held[1] && force.is_none();
         self.encoder_age = age(encoder.is_some() || held[0], self.encoder_age);
         self.force_age = age(force.is_some() || held[1], self.force_age);
         if let Some(a) = self.encoder_age
@@ -894,11 +901,14 @@ impl Monitor {
     }
 
     /// Whether the force allows a tare, on request or after an accepted
-    /// reset: [`tare_force`] on the last force sample if it is fresh.
+    /// reset: [`tare_force`] on the last force sample if it is fresh and
+    /// no newer one waits unchecked for its cycle ([`Self::hold`]: a hand
+    /// may have come in it).
     pub fn tare_force(&self) -> Result<(), TareRefused> {
-        let fresh = self
-            .force_age
-            .is_some_and(|a| a <= self.limits.force_stale_cycles);
+        let fresh = !self.force_held
+            && self
+                .force_age
+                .is_some_and(|a| a <= self.limits.force_stale_cycles);
         tare_force(
             self.last_force.filter(|_| fresh),
             self.limits.tare_force_max,
