@@ -176,3 +176,113 @@ fn a_tare_is_weighed_by_the_newest_force_sample_not_one_before_it() {
     );
     assert!(j.monitor().tare_force().is_err());
 }
+
+/// A bus that plays a script: frames stamped with the kernel's time, and
+/// pauses of the loop's thread (a machine holding the loop up in its
+/// wait). Silent once played out (the wait is slept).
+struct Script(std::collections::VecDeque<Step>);
+
+enum Step {
+    Frame(tbac::wire::Frame, std::time::SystemTime),
+    Stall(std::time::Duration),
+    /// Nothing queued, once.
+    Gap,
+}
+
+impl tbac::bus::Bus for Script {
+    fn send(&mut self, _: &tbac::wire::Frame) -> Result<(), tbac::bus::BusError> {
+        Ok(())
+    }
+
+    fn recv(
+        &mut self,
+        timeout: std::time::Duration,
+    ) -> Result<Option<tbac::bus::Event>, tbac::bus::BusError> {
+        loop {
+            match self.0.pop_front() {
+                Some(Step::Stall(d)) => std::thread::sleep(d),
+                Some(Step::Gap) => return Ok(None),
+                Some(Step::Frame(f, at)) => return Ok(Some(tbac::bus::Event::Frame(f, Some(at)))),
+                None => {
+                    std::thread::sleep(timeout);
+                    return Ok(None);
+                }
+            }
+        }
+    }
+}
+
+#[test]
+fn a_frame_loop_held_up_does_not_read_a_true_motion_as_too_fast() {
+    use std::time::{Duration, SystemTime};
+    use tbac::daemon::run::{BusLoop, Control};
+    // Lock-step (frame mode), the joint moving at 0.8 rad/s, one sample a
+    // millisecond by the kernel's clock. The loop is held up for 30 ms (a
+    // machine's hiccup): the frames queue, a watchdog tick runs, and the
+    // cycle after it acts on the newest (24 mrad on, 30 ms later by the
+    // kernel's clock and by its counter, and by the loop's own monotonic
+    // clock too). That is 0.8 rad/s: no fault. Bounded by the cycles alone
+    // (2 + 2 periods) it would read 6 rad/s, over velocity_max = 4.
+    let cfg = vcan(|t| t);
+    let joint = &cfg.joints[0];
+    let l = joint.layouts;
+    let t0 = SystemTime::UNIX_EPOCH + Duration::from_secs(1_700_000_000);
+    let mut steps = std::collections::VecDeque::new();
+    let mut pair = |k: u64| {
+        let at = t0 + Duration::from_millis(k);
+        let q = 0.8e-3 * k as f64;
+        let (f, _) = l
+            .force
+            .encode(&ForceSample {
+                force_nm: 0.0,
+                status: 0,
+                counter: Some(k),
+            })
+            .unwrap();
+        let e = l
+            .encoder
+            .encode(&EncoderSample {
+                position_rad: q,
+                velocity_rad_s: Some(0.8),
+                status: 0,
+                counter: Some(k),
+            })
+            .unwrap();
+        [Step::Frame(f, at), Step::Frame(e, at)]
+    };
+    for k in 1..=300 {
+        steps.extend(pair(k));
+        steps.push_back(Step::Gap);
+    }
+    steps.push_back(Step::Stall(Duration::from_millis(30)));
+    for k in 301..=330 {
+        steps.extend(pair(k));
+    }
+    steps.push_back(Step::Gap);
+    for k in 331..=340 {
+        steps.extend(pair(k));
+        steps.push_back(Step::Gap);
+    }
+    let records = crossbeam::queue::ArrayQueue::new(1024);
+    let mut run = BusLoop::new(
+        Script(steps),
+        vec![JointLoop::new(joint, cfg.period_s)],
+        &records,
+    )
+    .configured(&cfg);
+    let control = Control::default();
+    run.run(
+        &control,
+        Duration::from_secs_f64(cfg.period_s),
+        tbac::config::daemon::TriggerSample::Encoder,
+        Some(300 + 1 + 10),
+    )
+    .unwrap();
+    let records: Vec<_> = std::iter::from_fn(|| records.pop()).collect();
+    let faults: Vec<_> = records
+        .into_iter()
+        .filter(|r| r.fault_code != 0)
+        .map(|r| (r.cycle, r.fault_code))
+        .collect();
+    assert!(faults.is_empty(), "{faults:?}");
+}

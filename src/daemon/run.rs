@@ -449,6 +449,18 @@ impl<'a, B: Bus> BusLoop<'a, B> {
                 }
                 let fault = bus_fault.take().or(self.pending.take());
                 let since = all.then_some(trigger_at);
+                // The periods of the monotonic clock that passed without a
+                // cycle (a loop held up by its machine): the kernel's times
+                // between the samples may span them, as in timer mode
+                // ([`JointLoop::skipped`]), so that a true motion over them
+                // is not read as too fast.
+                let periods = last_cycle
+                    .elapsed()
+                    .as_nanos()
+                    .checked_div(silence.as_nanos())
+                    .unwrap_or(0);
+                let skipped = u64::try_from(periods.saturating_sub(1)).unwrap_or(u64::MAX);
+                self.joints.iter_mut().for_each(|j| j.skipped(skipped));
                 self.cycle_from(fault, behind, mask(&triggered), false, control, since)
                     .map_err(|e| self.ended_by(control, e))?;
                 triggered.iter_mut().for_each(|t| *t = false);
