@@ -214,15 +214,23 @@ impl tbac::bus::Bus for Script {
 
 #[test]
 fn a_frame_loop_held_up_does_not_read_a_true_motion_as_too_fast() {
-    use std::time::{Duration, SystemTime};
-    use tbac::daemon::run::{BusLoop, Control};
     // Lock-step (frame mode), the joint moving at 0.8 rad/s, one sample a
     // millisecond by the kernel's clock. The loop is held up for 30 ms (a
-    // machine's hiccup): the frames queue, a watchdog tick runs, and the
-    // cycle after it acts on the newest (24 mrad on, 30 ms later by the
-    // kernel's clock and by its counter, and by the loop's own monotonic
-    // clock too). That is 0.8 rad/s: no fault. Bounded by the cycles alone
-    // (2 + 2 periods) it would read 6 rad/s, over velocity_max = 4.
+    // machine's hiccup): the frames queue, and the cycle after it acts on
+    // the newest (24 mrad on, 30 ms later by the kernel's clock and by its
+    // counter, and by the loop's own monotonic clock too). That is
+    // 0.8 rad/s: no fault. Bounded by the cycles alone (2 + 1 or 2
+    // periods) it would read 6 rad/s or more, over velocity_max = 4.
+    for stalled_before_force in [true, false] {
+        held_up(stalled_before_force);
+    }
+}
+
+/// [`a_frame_loop_held_up_does_not_read_a_true_motion_as_too_fast`], the
+/// loop held up before the force sample or between it and the encoder's.
+fn held_up(stalled_before_force: bool) {
+    use std::time::{Duration, SystemTime};
+    use tbac::daemon::run::{BusLoop, Control};
     let cfg = vcan(|t| t);
     let joint = &cfg.joints[0];
     let l = joint.layouts;
@@ -254,8 +262,20 @@ fn a_frame_loop_held_up_does_not_read_a_true_motion_as_too_fast() {
         steps.extend(pair(k));
         steps.push_back(Step::Gap);
     }
-    steps.push_back(Step::Stall(Duration::from_millis(30)));
-    for k in 301..=330 {
+    // Held up in the wait before the next frame: after it, the loop's
+    // first frame is the force (a watchdog tick for the silence runs,
+    // then the cycle), or, held up between the two, the encoder (the
+    // cycle at once).
+    let [force, encoder] = pair(301);
+    if stalled_before_force {
+        steps.push_back(Step::Stall(Duration::from_millis(30)));
+        steps.extend([force, encoder]);
+    } else {
+        steps.push_back(force);
+        steps.push_back(Step::Stall(Duration::from_millis(30)));
+        steps.push_back(encoder);
+    }
+    for k in 302..=330 {
         steps.extend(pair(k));
     }
     steps.push_back(Step::Gap);
@@ -284,5 +304,5 @@ fn a_frame_loop_held_up_does_not_read_a_true_motion_as_too_fast() {
         .filter(|r| r.fault_code != 0)
         .map(|r| (r.cycle, r.fault_code))
         .collect();
-    assert!(faults.is_empty(), "{faults:?}");
+    assert!(faults.is_empty(), "{stalled_before_force}: {faults:?}");
 }

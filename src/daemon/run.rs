@@ -428,9 +428,27 @@ impl<'a, B: Bus> BusLoop<'a, B> {
         let mut bus_fault: Option<BusFault> = None;
         let mut last_cycle = Instant::now();
         let mut trigger_at = last_cycle;
+        // The periods since the last cycle already told the joints.
+        let mut skipped = 0u64;
         while !stop.load(Ordering::Relaxed) && max_cycles.is_none_or(|m| self.stats.cycles < m) {
             let left = silence.saturating_sub(last_cycle.elapsed());
             let event = self.receive(left);
+            // The periods of the monotonic clock that passed without a
+            // cycle (a loop held up by its machine), counted before the
+            // frames read after them are taken: the kernel's times between
+            // the samples may span them, as in timer mode
+            // ([`JointLoop::skipped`]), so that a true motion over them is
+            // not read as too fast.
+            let periods = last_cycle
+                .elapsed()
+                .as_nanos()
+                .checked_div(silence.as_nanos())
+                .map_or(0, |p| u64::try_from(p).unwrap_or(u64::MAX));
+            let unseen = periods.saturating_sub(1).saturating_sub(skipped);
+            if unseen > 0 {
+                self.joints.iter_mut().for_each(|j| j.skipped(unseen));
+                skipped = skipped.saturating_add(unseen);
+            }
             let was = triggered.iter().all(|&t| t);
             let stamp = received_at(event.as_ref());
             self.feed(event, trigger, &mut triggered, &mut bus_fault);
@@ -449,22 +467,11 @@ impl<'a, B: Bus> BusLoop<'a, B> {
                 }
                 let fault = bus_fault.take().or(self.pending.take());
                 let since = all.then_some(trigger_at);
-                // The periods of the monotonic clock that passed without a
-                // cycle (a loop held up by its machine): the kernel's times
-                // between the samples may span them, as in timer mode
-                // ([`JointLoop::skipped`]), so that a true motion over them
-                // is not read as too fast.
-                let periods = last_cycle
-                    .elapsed()
-                    .as_nanos()
-                    .checked_div(silence.as_nanos())
-                    .unwrap_or(0);
-                let skipped = u64::try_from(periods.saturating_sub(1)).unwrap_or(u64::MAX);
-                self.joints.iter_mut().for_each(|j| j.skipped(skipped));
                 self.cycle_from(fault, behind, mask(&triggered), false, control, since)
                     .map_err(|e| self.ended_by(control, e))?;
                 triggered.iter_mut().for_each(|t| *t = false);
                 last_cycle = Instant::now();
+                skipped = 0;
             }
         }
         self.finish(control)
