@@ -306,3 +306,91 @@ fn held_up(stalled_before_force: bool) {
         .collect();
     assert!(faults.is_empty(), "{stalled_before_force}: {faults:?}");
 }
+
+#[test]
+fn a_timer_loop_held_up_in_its_wait_does_not_read_a_true_motion_as_too_fast() {
+    use std::time::{Duration, SystemTime};
+    use tbac::daemon::run::{BusLoop, Control};
+    // Timer mode at 10 ms, a streaming joint moving at 2 rad/s. The loop
+    // is held up for 100 ms after the tick's force sample came, in its
+    // wait for the encoder's (not in its sleep to the tick): the frames
+    // queue and the cycle acts on the newest, 0.2 rad on, 100 ms later by
+    // the kernel's clock, the counter and the loop's monotonic clock. That
+    // is 2 rad/s: no fault. Bounded by the ticks before the ones it then
+    // skips (2 + 1 periods) it would read 6.7 rad/s, over velocity_max = 4.
+    let cfg = vcan(|t| {
+        t.replace("period_s = 0.001", "period_s = 0.01")
+            .replacen("trigger = \"frame\"", "trigger = \"timer\"", 1)
+            .replacen("sample_deadline_s = 0.0006", "sample_deadline_s = 0.006", 1)
+            .replacen("deadline_misses_max = 3", "deadline_misses_max = 1000", 1)
+    });
+    let joint = &cfg.joints[0];
+    let l = joint.layouts;
+    let t0 = SystemTime::UNIX_EPOCH + Duration::from_secs(1_700_000_000);
+    let pair = |k: u64| {
+        let at = t0 + Duration::from_millis(10 * k);
+        let (f, _) = l
+            .force
+            .encode(&ForceSample {
+                force_nm: 0.0,
+                status: 0,
+                counter: Some(k),
+            })
+            .unwrap();
+        let e = l
+            .encoder
+            .encode(&EncoderSample {
+                position_rad: 0.02 * k as f64,
+                velocity_rad_s: Some(2.0),
+                status: 0,
+                counter: Some(k),
+            })
+            .unwrap();
+        [Step::Frame(f, at), Step::Frame(e, at)]
+    };
+    let mut steps = std::collections::VecDeque::new();
+    for k in 1..=20 {
+        steps.extend(pair(k));
+        steps.push_back(Step::Gap);
+    }
+    let [force, encoder] = pair(21);
+    steps.push_back(force);
+    steps.push_back(Step::Stall(Duration::from_millis(100)));
+    steps.push_back(encoder);
+    for k in 22..=30 {
+        steps.extend(pair(k));
+    }
+    steps.push_back(Step::Gap);
+    for k in 31..=35 {
+        steps.extend(pair(k));
+        steps.push_back(Step::Gap);
+    }
+    let records = crossbeam::queue::ArrayQueue::new(1024);
+    let mut run = BusLoop::new(
+        Script(steps),
+        vec![JointLoop::new(joint, cfg.period_s)],
+        &records,
+    )
+    .configured(&cfg);
+    let control = Control::default();
+    run.run_timer(
+        &control,
+        Duration::from_secs_f64(cfg.period_s),
+        Duration::from_millis(6),
+        None,
+        Some(20 + 1 + 5),
+    )
+    .unwrap();
+    let records: Vec<_> = std::iter::from_fn(|| records.pop()).collect();
+    assert!(
+        records.iter().any(|r| r.state == DaemonState::Running),
+        "{:?}",
+        records.last()
+    );
+    let faults: Vec<_> = records
+        .iter()
+        .filter(|r| r.fault_code != 0)
+        .map(|r| (r.cycle, r.fault_code))
+        .collect();
+    assert!(faults.is_empty(), "{faults:?}");
+}

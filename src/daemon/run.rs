@@ -160,6 +160,20 @@ fn received_at(event: Option<&Event>) -> Instant {
     }
 }
 
+/// Timer mode: the ticks after `tick` whose sample deadline had passed at
+/// `now` (all on CLOCK_MONOTONIC): those the loop, held up, will skip,
+/// counted as the end of its cycle counts them.
+fn ticks_passed(now: Duration, tick: Duration, deadline: Duration, period: Duration) -> u64 {
+    // Tick k (k >= 1) is skipped once now > tick + k * period + deadline.
+    now.checked_sub(tick.saturating_add(deadline))
+        .and_then(|late| {
+            late.as_nanos()
+                .saturating_sub(1)
+                .checked_div(period.as_nanos())
+        })
+        .map_or(0, |k| u64::try_from(k).unwrap_or(u64::MAX))
+}
+
 /// Joints as the bits of a mask, bit i for joint i: a loop serves at most
 /// [`MAX_JOINTS`].
 type JointMask = u64;
@@ -444,11 +458,7 @@ impl<'a, B: Bus> BusLoop<'a, B> {
                 .as_nanos()
                 .checked_div(silence.as_nanos())
                 .map_or(0, |p| u64::try_from(p).unwrap_or(u64::MAX));
-            let unseen = periods.saturating_sub(1).saturating_sub(skipped);
-            if unseen > 0 {
-                self.joints.iter_mut().for_each(|j| j.skipped(unseen));
-                skipped = skipped.saturating_add(unseen);
-            }
+            self.catch_up(periods.saturating_sub(1), &mut skipped);
             let was = triggered.iter().all(|&t| t);
             let stamp = received_at(event.as_ref());
             self.feed(event, trigger, &mut triggered, &mut bus_fault);
@@ -504,6 +514,8 @@ impl<'a, B: Bus> BusLoop<'a, B> {
         let mut tick = now().saturating_add(period);
         let mut missed_ticks = 0u64;
         while !stop.load(Ordering::Relaxed) && max_cycles.is_none_or(|m| self.stats.cycles < m) {
+            // The ticks after this one the joints were told were skipped.
+            let mut told = 0u64;
             let _ = clock_nanosleep(
                 ClockId::CLOCK_MONOTONIC,
                 ClockNanosleepFlags::TIMER_ABSTIME,
@@ -519,6 +531,10 @@ impl<'a, B: Bus> BusLoop<'a, B> {
                 // (the newest there is), and the cycle is a deadline miss,
                 // so that a device that keeps answering a period late
                 // faults the joint instead of adding a period of delay.
+                self.catch_up(
+                    ticks_passed(now(), tick, sample_deadline, period),
+                    &mut told,
+                );
                 self.drain(TriggerSample::Encoder, &mut triggered, &mut bus_fault);
                 late |= self.joints.iter().any(|j| j.requests() && j.sampled());
             }
@@ -550,6 +566,12 @@ impl<'a, B: Bus> BusLoop<'a, B> {
                 }
                 let event = self.receive(left);
                 let stamp = received_at(event.as_ref());
+                // A loop held up in its wait skips the ticks it overran:
+                // counted before the frames read after them are taken.
+                self.catch_up(
+                    ticks_passed(now(), tick, sample_deadline, period),
+                    &mut told,
+                );
                 self.feed(
                     event,
                     TriggerSample::Encoder,
@@ -561,6 +583,10 @@ impl<'a, B: Bus> BusLoop<'a, B> {
                     answered_at = Some(stamp);
                 }
             }
+            self.catch_up(
+                ticks_passed(now(), tick, sample_deadline, period),
+                &mut told,
+            );
             self.drain(TriggerSample::Encoder, &mut triggered, &mut bus_fault);
             self.await_answers(&mut triggered);
             let all = triggered.iter().all(|&t| t);
@@ -604,9 +630,21 @@ impl<'a, B: Bus> BusLoop<'a, B> {
                 missed_ticks = missed_ticks.saturating_add(1);
                 self.stats.missed_ticks = self.stats.missed_ticks.saturating_add(1);
             }
-            self.joints.iter_mut().for_each(|j| j.skipped(missed_ticks));
+            self.catch_up(missed_ticks, &mut told);
         }
         self.finish(control)
+    }
+
+    /// `passed` periods of the monotonic clock went by without a cycle
+    /// (a loop held up), of which `told` the joints know: they hear of the
+    /// rest ([`JointLoop::skipped`]), so that the kernel's times of the
+    /// samples read next may span them.
+    fn catch_up(&mut self, passed: u64, told: &mut u64) {
+        let unseen = passed.saturating_sub(*told);
+        if unseen > 0 {
+            self.joints.iter_mut().for_each(|j| j.skipped(unseen));
+            *told = passed;
+        }
     }
 
     /// A joint whose devices are asked each cycle is triggered only by
