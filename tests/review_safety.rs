@@ -236,7 +236,7 @@ fn held_up(stalled_before_force: bool) {
     let l = joint.layouts;
     let t0 = SystemTime::UNIX_EPOCH + Duration::from_secs(1_700_000_000);
     let mut steps = std::collections::VecDeque::new();
-    let mut pair = |k: u64| {
+    let pair = |k: u64| {
         let at = t0 + Duration::from_millis(k);
         let q = 0.8e-3 * k as f64;
         let (f, _) = l
