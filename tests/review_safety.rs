@@ -394,3 +394,43 @@ fn a_timer_loop_held_up_in_its_wait_does_not_read_a_true_motion_as_too_fast() {
         .collect();
     assert!(faults.is_empty(), "{faults:?}");
 }
+
+#[test]
+fn a_start_is_weighed_by_the_newest_force_sample_not_one_before_it() {
+    use tbac::safety::{Fault, StartLatch};
+    // `reset_with_force = "refuse"` (odrive.toml's default): a start is
+    // held back while a force acts. A joint whose devices answer
+    // requests: after the reset, a tick in which only the force answered
+    // (5 Nm: a hand) is a watchdog tick, the answer waiting for the cycle
+    // that steps on it. The joint must not start on the sample before it,
+    // nor step on the 5 Nm once it is seen.
+    let mut j = odrive();
+    let mut k = 0u64;
+    while j.monitor().state() != DaemonState::Running {
+        assert!(k < 50, "{:?}", j.monitor().fault());
+        k += 1;
+        j.asked();
+        answer(&mut j, true, Some((0.0, k)));
+        j.cycle(k, None, false, None, true).unwrap();
+    }
+    j.latch(Fault::Start(StartLatch::Policy));
+    k += 1;
+    j.asked();
+    answer(&mut j, true, Some((0.0, k)));
+    j.cycle(k, None, false, None, true).unwrap();
+    j.reset().unwrap();
+    // The force answers with 5 Nm on it, the encoder is late: a tick.
+    k += 1;
+    j.asked();
+    answer(&mut j, false, Some((5.0, k)));
+    assert!(!j.sampled());
+    j.cycle(k, None, false, None, false).unwrap();
+    assert_eq!(j.monitor().state(), DaemonState::Starting);
+    // The encoder's answer comes: the cycle steps on the 5 Nm (it sent
+    // 7.5 Nm, enabled, under the hand).
+    answer(&mut j, true, None);
+    assert!(j.sampled());
+    let out = j.cycle(k, None, false, None, true).unwrap();
+    assert_eq!(j.monitor().state(), DaemonState::Starting);
+    assert_eq!(out.record.tau, 0.0);
+}

@@ -752,8 +752,13 @@ impl Monitor {
             {
                 self.latch(f)
             }
+            // Not on samples held unchecked for their cycle: the force
+            // that would hold the start back may be in them.
             (DaemonState::Starting, None)
-                if self.drive_ready && self.fresh() && self.hands_off().is_ok() =>
+                if self.drive_ready
+                    && self.fresh()
+                    && self.hands_off().is_ok()
+                    && !held.contains(&true) =>
             {
                 self.state = DaemonState::Running
             }
