@@ -976,3 +976,71 @@ fn a_panic_of_the_service_thread_stops_the_loop_on_its_way_out() {
     std::thread::sleep(Duration::from_millis(100));
     assert_eq!(seen.torques().len(), sent, "the loop runs on");
 }
+
+/// Review: a SIGTERM while the service thread is blocked in a telemetry
+/// write (a stalled disk, the FIFO nobody reads) stops the loop all the
+/// same: zero torque within a few cycles, not when the write comes back
+/// (under systemd, `TimeoutStopSec=` would SIGKILL the process first, and
+/// that way out sends no zero torque).
+#[test]
+fn a_stop_while_the_service_thread_is_blocked_stops_the_loop() {
+    use std::os::unix::fs::OpenOptionsExt;
+    let dir = tempfile::tempdir().unwrap();
+    let fifo = dir.path().join("telemetry.csv");
+    let made = std::process::Command::new("mkfifo")
+        .arg(&fifo)
+        .status()
+        .unwrap();
+    assert!(made.success());
+    let (path, mut cfg) = config(dir.path(), "enabled");
+    cfg.telemetry_decimation = 1;
+    let cfg = (path, cfg);
+    let mut reader = Some(
+        std::fs::OpenOptions::new()
+            .read(true)
+            .custom_flags(nix::fcntl::OFlag::O_NONBLOCK.bits())
+            .open(&fifo)
+            .unwrap(),
+    );
+    {
+        use std::io::Write;
+        let mut w = std::fs::OpenOptions::new()
+            .write(true)
+            .custom_flags(nix::fcntl::OFlag::O_NONBLOCK.bits())
+            .open(&fifo)
+            .unwrap();
+        w.write_all(&[b'#'; 60 * 1024]).unwrap();
+    }
+    let ms = Duration::from_millis;
+    let (stop_at, gone_at) = (ms(800), ms(1800));
+    let (seen, _) = run_with(
+        &cfg,
+        &scenario(2.2, ""),
+        None,
+        |t, requests, _, _| {
+            if t >= stop_at {
+                requests.stop.store(true, Ordering::Release);
+            }
+            if t >= gone_at {
+                reader = None;
+            }
+        },
+        None,
+    );
+    let on = enabled(&seen);
+    assert!(
+        on.iter().any(|(t, c)| *t < stop_at && c.enable),
+        "never enabled"
+    );
+    let late: Vec<_> = on
+        .iter()
+        .filter(|(t, c)| *t > stop_at + ms(200) && c.enable)
+        .collect();
+    assert!(
+        late.is_empty(),
+        "{} enabled commands after the stop, the last at {:?}",
+        late.len(),
+        late.last().map(|(t, _)| *t)
+    );
+    assert_zeros_last(&seen, &cfg.1);
+}

@@ -14,7 +14,8 @@
 //! The systemd watchdog watches the loop, not the joint: `WATCHDOG=1` is
 //! sent while the loop advances (its tick count), whatever the monitor's
 //! state, from a thread of its own (`WatchdogFeed`) that the main
-//! thread's slow work (telemetry, state file, log) cannot hold up. A faulted joint is a healthy loop doing its job; a
+//! thread's slow work (telemetry, state file, log) cannot hold up; the
+//! same thread hands a stop request to the loop. A faulted joint is a healthy loop doing its job; a
 //! loop that stops advancing (hung, deadlocked, starved) stops the
 //! notifications, and systemd's kill and restart is then the remedy, with
 //! the restart coming up latched ([`crate::config::daemon::StartPolicy`]).
@@ -202,20 +203,28 @@ impl WatchdogFeed {
 const WATCHDOG_POLL: Duration = Duration::from_millis(10);
 
 /// The watchdog thread: `WATCHDOG=1` while the loop's tick count
-/// advances ([`WatchdogFeed`]), until `done`. It does nothing else, so
-/// that the service thread's slow work (the telemetry file, the state
-/// file's fsync, the log) cannot hold the pings up while the loop runs.
+/// advances ([`WatchdogFeed`]), until `done`; and a stop request (`stop`,
+/// SIGTERM) handed to the loop. It does nothing else, so that the service
+/// thread's slow work (the telemetry file, the state file's fsync, the
+/// log) can hold up neither the pings while the loop runs nor the loop's
+/// stop: blocked there, the service thread would leave the joint under
+/// torque until systemd's stop timeout kills the process, a way out that
+/// sends no zero torque.
 fn watchdog<N: Notifier + Send + 'static>(
     control: Arc<Control>,
     mut notifier: Shared<N>,
     every: Duration,
     done: Arc<AtomicBool>,
+    stop: Arc<AtomicBool>,
 ) -> std::io::Result<std::thread::JoinHandle<()>> {
     std::thread::Builder::new()
         .name("tbacd-watchdog".into())
         .spawn(move || {
             let mut feed = WatchdogFeed::default();
             while !done.load(Ordering::Acquire) {
+                if stop.load(Ordering::Acquire) {
+                    control.stop.store(true, Ordering::Release);
+                }
                 std::thread::sleep(WATCHDOG_POLL);
                 let ticks = control.ticks.load(Ordering::Acquire);
                 if feed.due(ticks, Instant::now(), every) {
@@ -878,6 +887,7 @@ impl Service {
             notifier.clone(),
             self.watchdog_every,
             Arc::clone(&done),
+            Arc::clone(&requests.stop),
         ) {
             Ok(h) => Some(h),
             Err(e) => {
