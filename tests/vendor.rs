@@ -559,3 +559,36 @@ fn a_start_with_the_sensor_saturated_refuses_the_tare() {
     );
     assert!(!sent.iter().any(|f| f.id.id == 0x200 && f.payload() == [4]));
 }
+
+/// Review: `realtime.require_rt` and real time refused (here a CPU that
+/// does not exist) after a finished start: the ODrive was put in closed
+/// loop by `at_start`, and the loop's thread gives up before its loop
+/// exists. The way out stands the devices down all the same: zero torque,
+/// then the axis's `at_stop` (idle); it is not left in closed loop.
+#[test]
+fn a_refused_real_time_after_the_start_idles_the_axis() {
+    let dir = tempfile::tempdir().unwrap();
+    let (path, mut cfg) = config(dir.path());
+    cfg.require_rt = true;
+    cfg.cpu = Some(1000);
+    let (result, sent, axis, _) = run(&(path, cfg), &scenario(1.0, ""));
+    assert!(
+        matches!(&result, Err(ServiceError::RealTime(_))),
+        "{result:?}"
+    );
+    let closed = |f: &Frame| f.id.id == 0x007 && f.payload()[..4] == 8u32.to_le_bytes();
+    let asked = sent.iter().position(closed).unwrap();
+    assert!(
+        sent[asked..]
+            .iter()
+            .any(|f| f.id.id == 0x007 && f.payload()[..4] == 1u32.to_le_bytes()),
+        "no idle after closed loop: {:?}",
+        &sent[asked..]
+    );
+    assert!(
+        sent.iter()
+            .filter(|f| f.id.id == 0x00E)
+            .all(|f| f.payload()[..4] == [0; 4])
+    );
+    assert_eq!(axis.state(), odrive::IDLE);
+}

@@ -1083,7 +1083,7 @@ fn open_telemetry(
 /// the start policy says so) and runs the loop until stopped.
 fn run_loop<B: Bus>(
     c: &DaemonConfig,
-    bus: B,
+    mut bus: B,
     dry_run: bool,
     latch: Option<StartLatch>,
     control: &Control,
@@ -1095,6 +1095,11 @@ fn run_loop<B: Bus>(
     let refuse = c.require_rt && !failures.is_empty();
     let _ = rt_tx.send(failures.clone());
     if refuse {
+        // The start's frames (an ODrive's closed loop) are in effect: the
+        // devices are stood down as after a start that did not finish.
+        if !dry_run {
+            startup::stand_down(&mut bus, c);
+        }
         return Err(ServiceError::RealTime(failures.join("; ")));
     }
     let joints = c
