@@ -19,7 +19,8 @@
 //! any moment are written too, so a stop while faulted is seen as such.
 //! Each write is atomic (a temporary file, fsync, rename, fsync of the
 //! directory): a power cut leaves the old content or the new, never half.
-//! The file is keyed by the configuration's canonical path (two
+//! The file is keyed by the configuration's absolute path, symbolic
+//! links not resolved (two
 //! configurations of the same name in other directories keep apart), and
 //! the `config` it records is compared at start: a file written by a run
 //! of another configuration is an unknown history ([`Previous::Foreign`]).
@@ -85,7 +86,7 @@ pub enum Previous {
 
 impl Previous {
     /// Reads the state file at `path`, written by a run of `config`
-    /// (canonical) if it is this configuration's.
+    /// (absolute) if it is this configuration's.
     fn read(path: &Path, config: &Path) -> Previous {
         let text = match std::fs::read_to_string(path) {
             Ok(t) => t,
@@ -203,12 +204,15 @@ fn lock(file: File, path: &Path) -> std::io::Result<Flock<File>> {
     })
 }
 
-/// The configuration's canonical path (as given if it cannot be resolved).
-pub fn canonical(config: &Path) -> PathBuf {
-    std::fs::canonicalize(config).unwrap_or_else(|_| config.to_owned())
+/// The configuration's absolute path, symbolic links not resolved (as
+/// given if it cannot be made absolute): the name the unit gives it is the
+/// daemon's, whatever file a link points at (a deployment that switches
+/// the link to a new release is the same daemon, with the same history).
+pub fn absolute(config: &Path) -> PathBuf {
+    std::path::absolute(config).unwrap_or_else(|_| config.to_owned())
 }
 
-/// A file name for the canonical `config`: its path with `/` as `-` and
+/// A file name for the absolute `config`: its path with `/` as `-` and
 /// every byte but ASCII letters, digits, `.` and `_` as `%XX` (so two
 /// paths never share a name): `/etc/tbac/left/tbacd.toml` is
 /// `etc-tbac-left-tbacd.toml`.
@@ -239,7 +243,7 @@ pub struct StateFile {
 
 impl StateFile {
     /// The file for configuration `config` in `dir`: `<dir>/<key>.state`,
-    /// the key made of the configuration's canonical path, so that daemons
+    /// the key made of the configuration's absolute path, so that daemons
     /// sharing a directory (one per interface, `tbacd@.service`, or one
     /// configuration name in several directories) keep apart. Reads how
     /// the previous run ended (from `<stem>.state` as earlier versions
@@ -247,7 +251,7 @@ impl StateFile {
     /// [`StateFile::begin`].
     pub fn open(dir: &Path, config: &Path) -> std::io::Result<(StateFile, Previous)> {
         std::fs::create_dir_all(dir)?;
-        let config = canonical(config);
+        let config = absolute(config);
         let key = key(&config);
         let path = dir.join(format!("{key}.state"));
         let lock_path = dir.join(format!("{key}.lock"));
@@ -401,8 +405,13 @@ mod tests {
     #[test]
     fn an_unreadable_file_or_no_directory_latches() {
         let dir = tempfile::tempdir().unwrap();
-        std::fs::write(dir.path().join("x.toml.state"), "pid = \"half a wr").unwrap();
-        let (_, prev) = start(dir.path(), Path::new("x.toml"), "t").unwrap();
+        let cfg = Path::new("/etc/tbac/x.toml");
+        std::fs::write(
+            dir.path().join(format!("{}.state", key(cfg))),
+            "pid = \"half a wr",
+        )
+        .unwrap();
+        let (_, prev) = start(dir.path(), cfg, "t").unwrap();
         assert!(matches!(prev, Previous::Unreadable(_)), "{prev:?}");
         assert_eq!(
             start_latch(StartPolicy::OnReset, Some(&prev)),
@@ -446,7 +455,7 @@ mod keyed {
         // Left's restart finds its own crash, not right's clean stop.
         let (_, prev) = StateFile::open(&state, &left).unwrap();
         assert!(
-            matches!(&prev, Previous::Unclean(s) if s.config == canonical(&left)),
+            matches!(&prev, Previous::Unclean(s) if s.config == absolute(&left)),
             "{prev:?}"
         );
         assert_eq!(
@@ -465,6 +474,33 @@ mod keyed {
         assert_eq!(
             start_latch(StartPolicy::OnReset, Some(&prev)),
             Some(StartLatch::Unknown)
+        );
+    }
+
+    /// Review: the configuration the unit names is a symbolic link (NixOS's
+    /// /etc, a deployment that switches releases) and is pointed at a new
+    /// file after a crash: the restart is the same daemon, and finds its
+    /// crash, not "no history" (under `on_reset`: enabled).
+    #[test]
+    fn a_configuration_link_pointed_elsewhere_keeps_its_history() {
+        let dir = tempfile::tempdir().unwrap();
+        let state = dir.path().join("state");
+        let (v1, v2) = (dir.path().join("v1.toml"), dir.path().join("v2.toml"));
+        for v in [&v1, &v2] {
+            std::fs::write(v, "").unwrap();
+        }
+        let link = dir.path().join("tbacd.toml");
+        std::os::unix::fs::symlink(&v1, &link).unwrap();
+        let (mut f, _) = StateFile::open(&state, &link).unwrap();
+        f.begin("t0").unwrap();
+        drop(f);
+        std::fs::remove_file(&link).unwrap();
+        std::os::unix::fs::symlink(&v2, &link).unwrap();
+        let (_, prev) = StateFile::open(&state, &link).unwrap();
+        assert!(matches!(prev, Previous::Unclean(_)), "{prev:?}");
+        assert_eq!(
+            start_latch(StartPolicy::OnReset, Some(&prev)),
+            Some(StartLatch::UncleanEnd)
         );
     }
 
