@@ -29,11 +29,10 @@
 //! record is logged before anything can overwrite it.
 //!
 //! The run's lock ([`RunLock`], an `flock` on the configuration file
-//! itself, held for the run, with or without a state directory) keeps a
-//! second daemon with the same configuration, a `--dry-run` beside the
-//! service say, off the bus; a state directory adds one on
-//! `<key>.lock`, keyed like the state file (an editor that replaces the
-//! configuration file by a rename gives it a new inode).
+//! itself and an abstract socket named by its path, held for the run,
+//! with or without a state directory) keeps a second daemon with the same
+//! configuration, a `--dry-run` beside the service say, off the bus; a
+//! state directory adds one on `<key>.lock`, keyed like the state file.
 
 use crate::config::daemon::StartPolicy;
 use crate::safety::StartLatch;
@@ -167,23 +166,61 @@ pub fn start_latch(policy: StartPolicy, previous: Option<&Previous>) -> Option<S
     }
 }
 
-/// The run's lock: an exclusive `flock` on the configuration file, held
-/// while the run lasts (the kernel lets go when the process ends, however
-/// it ends). Taken before anything is sent, with or without a state
-/// directory.
+/// The run's lock: an exclusive `flock` on the configuration file, and an
+/// abstract Unix socket named by the configuration's absolute path, both
+/// held while the run lasts (the kernel lets go when the process ends,
+/// however it ends). Taken before anything is sent, with or without a
+/// state directory. The name holds where the `flock` does not: an editor
+/// that saves by renaming a new file over the old gives the path a new
+/// inode, and a run of the edited file (a dry run by hand beside the
+/// service, which has no `$STATE_DIRECTORY`) would lock that one.
 #[derive(Debug)]
 pub struct RunLock {
     _lock: Flock<File>,
+    _name: std::os::unix::net::UnixDatagram,
 }
 
 impl RunLock {
     /// Locks the configuration file `config`; refused (`WouldBlock`,
     /// naming the file) while another run holds it.
     pub fn take(config: &Path) -> std::io::Result<RunLock> {
+        use std::os::linux::net::SocketAddrExt;
+        use std::os::unix::ffi::OsStrExt;
+        let lock = lock(File::open(config)?, config)?;
+        // FNV-1a of the path: a name that fits any path into the socket
+        // address, the same for every build.
+        let hash = absolute(config)
+            .as_os_str()
+            .as_bytes()
+            .iter()
+            .fold(0xcbf2_9ce4_8422_2325_u64, |h, &b| {
+                (h ^ u64::from(b)).wrapping_mul(0x0100_0000_01b3)
+            });
+        let name =
+            std::os::unix::net::SocketAddr::from_abstract_name(format!("tbacd/{hash:016x}"))?;
+        let name = std::os::unix::net::UnixDatagram::bind_addr(&name).map_err(|e| {
+            if e.kind() == std::io::ErrorKind::AddrInUse {
+                held(config)
+            } else {
+                e
+            }
+        })?;
         Ok(RunLock {
-            _lock: lock(File::open(config)?, config)?,
+            _lock: lock,
+            _name: name,
         })
     }
+}
+
+/// The refusal while another run holds the lock of `path`.
+fn held(path: &Path) -> std::io::Error {
+    std::io::Error::new(
+        std::io::ErrorKind::WouldBlock,
+        format!(
+            "{} is locked: another tbacd runs with this configuration",
+            path.display()
+        ),
+    )
 }
 
 /// `file` locked exclusively, without waiting: `WouldBlock` naming `path`
@@ -191,13 +228,7 @@ impl RunLock {
 fn lock(file: File, path: &Path) -> std::io::Result<Flock<File>> {
     Flock::lock(file, FlockArg::LockExclusiveNonblock).map_err(|(_, e)| {
         if e == nix::errno::Errno::EWOULDBLOCK {
-            std::io::Error::new(
-                std::io::ErrorKind::WouldBlock,
-                format!(
-                    "{} is locked: another tbacd runs with this configuration",
-                    path.display()
-                ),
-            )
+            held(path)
         } else {
             e.into()
         }
@@ -529,6 +560,26 @@ mod keyed {
         let cfg = dir.path().join("a.toml");
         std::fs::write(&cfg, "").unwrap();
         let held = RunLock::take(&cfg).unwrap();
+        let second = RunLock::take(&cfg).unwrap_err();
+        assert_eq!(second.kind(), std::io::ErrorKind::WouldBlock);
+        assert!(second.to_string().contains("a.toml"), "{second}");
+        drop(held);
+        assert!(RunLock::take(&cfg).is_ok());
+    }
+
+    /// Review: an editor that saves by writing a new file and renaming it
+    /// over the old (a new inode), then a dry run by hand of the edited
+    /// file beside the service, without a state directory (no
+    /// `$STATE_DIRECTORY` by hand): still refused.
+    #[test]
+    fn the_run_lock_holds_when_an_editor_replaces_the_file() {
+        let dir = tempfile::tempdir().unwrap();
+        let cfg = dir.path().join("a.toml");
+        std::fs::write(&cfg, "").unwrap();
+        let held = RunLock::take(&cfg).unwrap();
+        let new = dir.path().join("a.toml~");
+        std::fs::write(&new, "# edited").unwrap();
+        std::fs::rename(&new, &cfg).unwrap();
         let second = RunLock::take(&cfg).unwrap_err();
         assert_eq!(second.kind(), std::io::ErrorKind::WouldBlock);
         assert!(second.to_string().contains("a.toml"), "{second}");
