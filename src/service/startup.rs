@@ -17,9 +17,10 @@
 
 use super::{DeviceStartError, Notifier, Requests, ServiceError};
 use crate::bus::{Bus, BusError, ErrorKind, Event};
+use crate::canopen::SyncProducer;
 use crate::canopen::startup::Startup;
 use crate::config::DaemonConfig;
-use crate::config::daemon::Joint;
+use crate::config::daemon::{Joint, Trigger};
 use crate::daemon::JointLoop;
 use crate::daemon::run::BusLoop;
 use crate::safety::{TareRefused, tare_force};
@@ -282,6 +283,15 @@ fn start_devices<B: Bus>(
     bound: &StartBound,
     now: &dyn Fn() -> Instant,
 ) -> Result<Begun, ServiceError> {
+    // In `timer` mode with `frames.sync_id` a sensor may sample on SYNC
+    // (a synchronous TPDO): a tare's wait sends it, as the loop will.
+    let mut sync = match config.trigger {
+        Trigger::Timer { sync_counter, .. } => config.joints[0]
+            .layouts
+            .sync
+            .map(|id| SyncProducer::new(id, sync_counter)),
+        Trigger::Frame { .. } => None,
+    };
     for j in &config.joints {
         let bus_error = |error| ServiceError::StartupBus {
             joint: j.name.clone(),
@@ -345,7 +355,9 @@ fn start_devices<B: Bus>(
             if d.commands.tare.is_empty() {
                 continue;
             }
-            if await_tare_force(bus, j, requests, notifier, bound, now)? == Begun::Stopped {
+            if await_tare_force(bus, j, &mut sync, requests, notifier, bound, now)?
+                == Begun::Stopped
+            {
                 return Ok(Begun::Stopped);
             }
             for t in &d.commands.tare {
@@ -359,12 +371,14 @@ fn start_devices<B: Bus>(
 
 /// Awaits, within [`TARE_WAIT`], a force sample of joint `j`'s sensor
 /// received from now on (asking for one with the sensor's `each_cycle`
-/// frames, if it has any), its status without a fault bit
+/// frames, if it has any, and `sync`, if given), its status without a
+/// fault bit
 /// (`sensor.status_fault`), that [`tare_force`] allows; the refusal, naming
 /// the joint and the last force seen, if none comes.
 fn await_tare_force<B: Bus>(
     bus: &mut B,
     j: &Joint,
+    sync: &mut Option<SyncProducer>,
     requests: &Requests,
     notifier: &mut impl Notifier,
     bound: &StartBound,
@@ -412,6 +426,9 @@ fn await_tare_force<B: Bus>(
         if asked.is_none_or(|t| now().saturating_duration_since(t) >= TARE_ASK_EVERY) {
             for c in &j.sensor_device.commands.each_cycle {
                 bus.send(&c.frame).map_err(bus_error)?;
+            }
+            if let Some(s) = sync {
+                bus.send(&s.frame()).map_err(bus_error)?;
             }
             asked = Some(now());
         }
@@ -509,6 +526,79 @@ mod tests {
             }
             Ok(self.replies.pop_front().map(|f| Event::Frame(f, None)))
         }
+    }
+
+    /// A sensor that samples on SYNC (a synchronous TPDO), in `timer`
+    /// mode with `frames.sync_id`: it answers each SYNC with a force
+    /// sample, and only then.
+    struct OnSync {
+        sync: crate::wire::FrameId,
+        force: crate::wire::ForceLayout,
+        replies: std::collections::VecDeque<crate::wire::Frame>,
+        sent: Vec<crate::wire::Frame>,
+    }
+
+    impl Bus for OnSync {
+        fn send(&mut self, f: &crate::wire::Frame) -> Result<(), BusError> {
+            self.sent.push(*f);
+            if f.id == self.sync {
+                let sample = crate::wire::ForceSample {
+                    force_nm: 0.0,
+                    status: 0,
+                    counter: Some(0),
+                };
+                if let Ok((a, b)) = self.force.encode(&sample) {
+                    self.replies.extend(std::iter::once(a).chain(b));
+                }
+            }
+            Ok(())
+        }
+
+        fn recv(&mut self, _: Duration) -> Result<Option<Event>, BusError> {
+            Ok(self.replies.pop_front().map(|f| Event::Frame(f, None)))
+        }
+    }
+
+    /// Review: config/tbacd.toml (`timer`, `sync_id`) with a sensor tare
+    /// and a sensor that samples on SYNC, unloaded: the start's tare gets
+    /// its fresh sample (the wait sends SYNC, as the loop will) and the
+    /// start finishes; it is not refused for a sample nothing asked for.
+    #[test]
+    fn a_start_tare_of_a_sensor_sampling_on_sync_gets_its_sample() {
+        struct Quiet;
+        impl Notifier for Quiet {
+            fn notify(&mut self, _: &[NotifyState<'_>]) {}
+        }
+        let root = std::path::Path::new(env!("CARGO_MANIFEST_DIR"));
+        let text = std::fs::read_to_string(root.join("config/tbacd.toml")).unwrap_or_default()
+            + "\n[[sensor.commands.tare]]\nid = 0x300\ndata = [4]\n";
+        let config = crate::config::RawDaemon::parse(&text)
+            .ok()
+            .and_then(|r| r.validate(root).ok())
+            .unwrap_or_else(|| panic!("config/tbacd.toml with a tare"));
+        let j = &config.joints[0];
+        let Some(sync) = j.layouts.sync else {
+            panic!("config/tbacd.toml has a sync_id");
+        };
+        let mut bus = OnSync {
+            sync,
+            force: j.layouts.force,
+            replies: Default::default(),
+            sent: Vec::new(),
+        };
+        let clock = std::cell::Cell::new(Instant::now());
+        let now = || {
+            clock.set(clock.get() + Duration::from_millis(1));
+            clock.get()
+        };
+        let r = start(&mut bus, &config, &Requests::default(), &mut Quiet, &now);
+        assert!(matches!(r, Ok(Begun::Started)), "{r:?}");
+        assert!(
+            bus.sent
+                .iter()
+                .any(|f| f.id.id == 0x300 && f.payload() == [4]),
+            "no tare"
+        );
     }
 
     /// Whatever the drive keeps answering, the whole start-up ends within
