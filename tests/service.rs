@@ -1044,3 +1044,21 @@ fn a_stop_while_the_service_thread_is_blocked_stops_the_loop() {
     );
     assert_zeros_last(&seen, &cfg.1);
 }
+
+/// Review: a reset asked while the daemon starts (SIGUSR1 before its loop
+/// exists: meant for the run before, or sent blind), on a start that comes
+/// up latched (`on_reset`, no state directory to tell): a reset is weighed
+/// on the inputs at the moment it is asked, and then there were none. It
+/// is dropped with a warning, not applied once the loop runs: the joint
+/// stays latched, nothing is enabled.
+#[test]
+fn a_reset_asked_before_the_loop_exists_is_not_applied_later() {
+    let dir = tempfile::tempdir().unwrap();
+    let cfg = config(dir.path(), "on_reset");
+    let (seen, result) = run_at_once(&cfg, &scenario(0.6, ""), None, |r| {
+        r.reset.store(true, Ordering::Release)
+    });
+    result.unwrap();
+    assert!(enabled(&seen).is_empty(), "{:?}", enabled(&seen).first());
+    assert!(seen.has_status("fault: "), "{:?}", seen.statuses());
+}

@@ -834,6 +834,14 @@ impl Service {
                 timing: "stopped before the loop started".to_owned(),
             });
         }
+        // A reset is weighed on the inputs of the moment it is asked, and
+        // before the loop there were none (a SIGUSR1 meant for the run
+        // before, or sent blind): dropped, never applied once the loop runs.
+        if requests.reset.swap(false, Ordering::AcqRel) {
+            tracing::warn!(
+                "SIGUSR1 during the start-up: dropped (the joints' inputs were not read yet); send it again once the status says why a joint is latched"
+            );
+        }
         let control = Arc::new(Control::default());
         let records: Arc<ArrayQueue<Record>> = Arc::new(ArrayQueue::new(8192));
         let (rt_tx, rt_rx) = std::sync::mpsc::channel::<Vec<String>>();
