@@ -1062,3 +1062,66 @@ fn a_reset_asked_before_the_loop_exists_is_not_applied_later() {
     assert!(enabled(&seen).is_empty(), "{:?}", enabled(&seen).first());
     assert!(seen.has_status("fault: "), "{:?}", seen.statuses());
 }
+
+/// Review: a reset asked while the service thread is blocked in a
+/// telemetry write (a stalled disk) is weighed when it is asked, on the
+/// inputs of that moment; not seconds later, whenever the disk comes back
+/// (by then whoever asked may be at the joint).
+#[test]
+fn a_reset_while_the_service_thread_is_blocked_is_weighed_when_asked() {
+    use std::io::Read;
+    use std::os::unix::fs::OpenOptionsExt;
+    let dir = tempfile::tempdir().unwrap();
+    let fifo = dir.path().join("telemetry.csv");
+    let made = std::process::Command::new("mkfifo")
+        .arg(&fifo)
+        .status()
+        .unwrap();
+    assert!(made.success());
+    // Latched from the start: on_reset without a state directory.
+    let (path, mut cfg) = config(dir.path(), "on_reset");
+    cfg.telemetry_decimation = 1;
+    let cfg = (path, cfg);
+    let mut reader = std::fs::OpenOptions::new()
+        .read(true)
+        .custom_flags(nix::fcntl::OFlag::O_NONBLOCK.bits())
+        .open(&fifo)
+        .unwrap();
+    {
+        use std::io::Write;
+        let mut w = std::fs::OpenOptions::new()
+            .write(true)
+            .custom_flags(nix::fcntl::OFlag::O_NONBLOCK.bits())
+            .open(&fifo)
+            .unwrap();
+        w.write_all(&[b'#'; 60 * 1024]).unwrap();
+    }
+    let ms = Duration::from_millis;
+    let (reset_at, back_at) = (ms(600), ms(1500));
+    let mut asked = false;
+    let mut buf = vec![0u8; 1 << 16];
+    let seen = run(&cfg, &scenario(2.0, ""), None, |t, requests, _, _| {
+        if t >= reset_at && !asked {
+            asked = true;
+            requests.reset.store(true, Ordering::Release);
+        }
+        if t >= back_at {
+            while reader.read(&mut buf).is_ok_and(|n| n > 0) {}
+        }
+    });
+    // The service thread was held up while the reset was asked ...
+    assert!(
+        !seen
+            .notes()
+            .iter()
+            .any(|(t, n)| n.starts_with("STATUS=") && *t > ms(400) && *t < ms(1400)),
+        "{:?}",
+        seen.notes()
+    );
+    // ... and the reset was taken then.
+    let first = enabled(&seen).first().map(|(t, _)| *t);
+    assert!(
+        first.is_some_and(|t| t < reset_at + ms(200)),
+        "first enabled command at {first:?}"
+    );
+}

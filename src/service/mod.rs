@@ -15,7 +15,7 @@
 //! sent while the loop advances (its tick count), whatever the monitor's
 //! state, from a thread of its own (`WatchdogFeed`) that the main
 //! thread's slow work (telemetry, state file, log) cannot hold up; the
-//! same thread hands a stop request to the loop. A faulted joint is a healthy loop doing its job; a
+//! same thread hands the stop, reset and tare requests to the loop. A faulted joint is a healthy loop doing its job; a
 //! loop that stops advancing (hung, deadlocked, starved) stops the
 //! notifications, and systemd's kill and restart is then the remedy, with
 //! the restart coming up latched ([`crate::config::daemon::StartPolicy`]).
@@ -203,27 +203,35 @@ impl WatchdogFeed {
 const WATCHDOG_POLL: Duration = Duration::from_millis(10);
 
 /// The watchdog thread: `WATCHDOG=1` while the loop's tick count
-/// advances ([`WatchdogFeed`]), until `done`; and a stop request (`stop`,
-/// SIGTERM) handed to the loop. It does nothing else, so that the service
-/// thread's slow work (the telemetry file, the state file's fsync, the
-/// log) can hold up neither the pings while the loop runs nor the loop's
-/// stop: blocked there, the service thread would leave the joint under
-/// torque until systemd's stop timeout kills the process, a way out that
-/// sends no zero torque.
+/// advances ([`WatchdogFeed`]), until `done`; and the `requests` (stop,
+/// reset, tare) handed to the loop as they come. It does nothing else
+/// (the loop's events say what came of a reset or a tare), so that the
+/// service thread's slow work (the telemetry file, the state file's
+/// fsync, the log) can hold up neither the pings while the loop runs nor
+/// a request: blocked there, the service thread would leave the joint
+/// under torque until systemd's stop timeout kills the process (a way
+/// out that sends no zero torque), and hand a reset over whenever the
+/// disk came back, to be weighed on the inputs of then.
 fn watchdog<N: Notifier + Send + 'static>(
     control: Arc<Control>,
     mut notifier: Shared<N>,
     every: Duration,
     done: Arc<AtomicBool>,
-    stop: Arc<AtomicBool>,
+    requests: Requests,
 ) -> std::io::Result<std::thread::JoinHandle<()>> {
     std::thread::Builder::new()
         .name("tbacd-watchdog".into())
         .spawn(move || {
             let mut feed = WatchdogFeed::default();
             while !done.load(Ordering::Acquire) {
-                if stop.load(Ordering::Acquire) {
+                if requests.stop.load(Ordering::Acquire) {
                     control.stop.store(true, Ordering::Release);
+                }
+                if requests.reset.swap(false, Ordering::AcqRel) {
+                    control.reset.store(true, Ordering::Release);
+                }
+                if requests.tare.swap(false, Ordering::AcqRel) {
+                    control.tare.store(true, Ordering::Release);
                 }
                 std::thread::sleep(WATCHDOG_POLL);
                 let ticks = control.ticks.load(Ordering::Acquire);
@@ -895,7 +903,7 @@ impl Service {
             notifier.clone(),
             self.watchdog_every,
             Arc::clone(&done),
-            Arc::clone(&requests.stop),
+            requests.clone(),
         ) {
             Ok(h) => Some(h),
             Err(e) => {
@@ -949,14 +957,6 @@ impl Service {
                 }
             }
             std::thread::sleep(POLL);
-            if requests.reset.swap(false, Ordering::AcqRel) {
-                tracing::info!("SIGUSR1: fault reset requested");
-                control.reset.store(true, Ordering::Release);
-            }
-            if requests.tare.swap(false, Ordering::AcqRel) {
-                tracing::info!("SIGUSR2: tare requested");
-                control.tare.store(true, Ordering::Release);
-            }
             if requests.reload.swap(false, Ordering::AcqRel)
                 && let Some(decimation) = reload(&self.path, &mut live, &control)
             {
