@@ -14,7 +14,8 @@
 //! The systemd watchdog watches the loop, not the joint: `WATCHDOG=1` is
 //! sent while the loop advances (its tick count), whatever the monitor's
 //! state, from a thread of its own (`WatchdogFeed`) that the main
-//! thread's slow work (telemetry, state file, log) cannot hold up. A faulted joint is a healthy loop doing its job; a
+//! thread's slow work (telemetry, state file, log) cannot hold up; the
+//! same thread hands the stop, reset and tare requests to the loop. A faulted joint is a healthy loop doing its job; a
 //! loop that stops advancing (hung, deadlocked, starved) stops the
 //! notifications, and systemd's kill and restart is then the remedy, with
 //! the restart coming up latched ([`crate::config::daemon::StartPolicy`]).
@@ -202,20 +203,36 @@ impl WatchdogFeed {
 const WATCHDOG_POLL: Duration = Duration::from_millis(10);
 
 /// The watchdog thread: `WATCHDOG=1` while the loop's tick count
-/// advances ([`WatchdogFeed`]), until `done`. It does nothing else, so
-/// that the service thread's slow work (the telemetry file, the state
-/// file's fsync, the log) cannot hold the pings up while the loop runs.
+/// advances ([`WatchdogFeed`]), until `done`; and the `requests` (stop,
+/// reset, tare) handed to the loop as they come. It does nothing else
+/// (the loop's events say what came of a reset or a tare), so that the
+/// service thread's slow work (the telemetry file, the state file's
+/// fsync, the log) can hold up neither the pings while the loop runs nor
+/// a request: blocked there, the service thread would leave the joint
+/// under torque until systemd's stop timeout kills the process (a way
+/// out that sends no zero torque), and hand a reset over whenever the
+/// disk came back, to be weighed on the inputs of then.
 fn watchdog<N: Notifier + Send + 'static>(
     control: Arc<Control>,
     mut notifier: Shared<N>,
     every: Duration,
     done: Arc<AtomicBool>,
+    requests: Requests,
 ) -> std::io::Result<std::thread::JoinHandle<()>> {
     std::thread::Builder::new()
         .name("tbacd-watchdog".into())
         .spawn(move || {
             let mut feed = WatchdogFeed::default();
             while !done.load(Ordering::Acquire) {
+                if requests.stop.load(Ordering::Acquire) {
+                    control.stop.store(true, Ordering::Release);
+                }
+                if requests.reset.swap(false, Ordering::AcqRel) {
+                    control.reset.store(true, Ordering::Release);
+                }
+                if requests.tare.swap(false, Ordering::AcqRel) {
+                    control.tare.store(true, Ordering::Release);
+                }
                 std::thread::sleep(WATCHDOG_POLL);
                 let ticks = control.ticks.load(Ordering::Acquire);
                 if feed.due(ticks, Instant::now(), every) {
@@ -825,6 +842,14 @@ impl Service {
                 timing: "stopped before the loop started".to_owned(),
             });
         }
+        // A reset is weighed on the inputs of the moment it is asked, and
+        // before the loop there were none (a SIGUSR1 meant for the run
+        // before, or sent blind): dropped, never applied once the loop runs.
+        if requests.reset.swap(false, Ordering::AcqRel) {
+            tracing::warn!(
+                "SIGUSR1 during the start-up: dropped (the joints' inputs were not read yet); send it again once the status says why a joint is latched"
+            );
+        }
         let control = Arc::new(Control::default());
         let records: Arc<ArrayQueue<Record>> = Arc::new(ArrayQueue::new(8192));
         let (rt_tx, rt_rx) = std::sync::mpsc::channel::<Vec<String>>();
@@ -878,6 +903,7 @@ impl Service {
             notifier.clone(),
             self.watchdog_every,
             Arc::clone(&done),
+            requests.clone(),
         ) {
             Ok(h) => Some(h),
             Err(e) => {
@@ -931,14 +957,6 @@ impl Service {
                 }
             }
             std::thread::sleep(POLL);
-            if requests.reset.swap(false, Ordering::AcqRel) {
-                tracing::info!("SIGUSR1: fault reset requested");
-                control.reset.store(true, Ordering::Release);
-            }
-            if requests.tare.swap(false, Ordering::AcqRel) {
-                tracing::info!("SIGUSR2: tare requested");
-                control.tare.store(true, Ordering::Release);
-            }
             if requests.reload.swap(false, Ordering::AcqRel)
                 && let Some(decimation) = reload(&self.path, &mut live, &control)
             {
@@ -1073,7 +1091,7 @@ fn open_telemetry(
 /// the start policy says so) and runs the loop until stopped.
 fn run_loop<B: Bus>(
     c: &DaemonConfig,
-    bus: B,
+    mut bus: B,
     dry_run: bool,
     latch: Option<StartLatch>,
     control: &Control,
@@ -1085,6 +1103,11 @@ fn run_loop<B: Bus>(
     let refuse = c.require_rt && !failures.is_empty();
     let _ = rt_tx.send(failures.clone());
     if refuse {
+        // The start's frames (an ODrive's closed loop) are in effect: the
+        // devices are stood down as after a start that did not finish.
+        if !dry_run {
+            startup::stand_down(&mut bus, c);
+        }
         return Err(ServiceError::RealTime(failures.join("; ")));
     }
     let joints = c

@@ -19,7 +19,8 @@
 //! any moment are written too, so a stop while faulted is seen as such.
 //! Each write is atomic (a temporary file, fsync, rename, fsync of the
 //! directory): a power cut leaves the old content or the new, never half.
-//! The file is keyed by the configuration's canonical path (two
+//! The file is keyed by the configuration's absolute path, symbolic
+//! links not resolved (two
 //! configurations of the same name in other directories keep apart), and
 //! the `config` it records is compared at start: a file written by a run
 //! of another configuration is an unknown history ([`Previous::Foreign`]).
@@ -28,11 +29,10 @@
 //! record is logged before anything can overwrite it.
 //!
 //! The run's lock ([`RunLock`], an `flock` on the configuration file
-//! itself, held for the run, with or without a state directory) keeps a
-//! second daemon with the same configuration, a `--dry-run` beside the
-//! service say, off the bus; a state directory adds one on
-//! `<key>.lock`, keyed like the state file (an editor that replaces the
-//! configuration file by a rename gives it a new inode).
+//! itself and an abstract socket named by its path, held for the run,
+//! with or without a state directory) keeps a second daemon with the same
+//! configuration, a `--dry-run` beside the service say, off the bus; a
+//! state directory adds one on `<key>.lock`, keyed like the state file.
 
 use crate::config::daemon::StartPolicy;
 use crate::safety::StartLatch;
@@ -85,7 +85,7 @@ pub enum Previous {
 
 impl Previous {
     /// Reads the state file at `path`, written by a run of `config`
-    /// (canonical) if it is this configuration's.
+    /// (absolute) if it is this configuration's.
     fn read(path: &Path, config: &Path) -> Previous {
         let text = match std::fs::read_to_string(path) {
             Ok(t) => t,
@@ -166,23 +166,61 @@ pub fn start_latch(policy: StartPolicy, previous: Option<&Previous>) -> Option<S
     }
 }
 
-/// The run's lock: an exclusive `flock` on the configuration file, held
-/// while the run lasts (the kernel lets go when the process ends, however
-/// it ends). Taken before anything is sent, with or without a state
-/// directory.
+/// The run's lock: an exclusive `flock` on the configuration file, and an
+/// abstract Unix socket named by the configuration's absolute path, both
+/// held while the run lasts (the kernel lets go when the process ends,
+/// however it ends). Taken before anything is sent, with or without a
+/// state directory. The name holds where the `flock` does not: an editor
+/// that saves by renaming a new file over the old gives the path a new
+/// inode, and a run of the edited file (a dry run by hand beside the
+/// service, which has no `$STATE_DIRECTORY`) would lock that one.
 #[derive(Debug)]
 pub struct RunLock {
     _lock: Flock<File>,
+    _name: std::os::unix::net::UnixDatagram,
 }
 
 impl RunLock {
     /// Locks the configuration file `config`; refused (`WouldBlock`,
     /// naming the file) while another run holds it.
     pub fn take(config: &Path) -> std::io::Result<RunLock> {
+        use std::os::linux::net::SocketAddrExt;
+        use std::os::unix::ffi::OsStrExt;
+        let lock = lock(File::open(config)?, config)?;
+        // FNV-1a of the path: a name that fits any path into the socket
+        // address, the same for every build.
+        let hash = absolute(config)
+            .as_os_str()
+            .as_bytes()
+            .iter()
+            .fold(0xcbf2_9ce4_8422_2325_u64, |h, &b| {
+                (h ^ u64::from(b)).wrapping_mul(0x0100_0000_01b3)
+            });
+        let name =
+            std::os::unix::net::SocketAddr::from_abstract_name(format!("tbacd/{hash:016x}"))?;
+        let name = std::os::unix::net::UnixDatagram::bind_addr(&name).map_err(|e| {
+            if e.kind() == std::io::ErrorKind::AddrInUse {
+                held(config)
+            } else {
+                e
+            }
+        })?;
         Ok(RunLock {
-            _lock: lock(File::open(config)?, config)?,
+            _lock: lock,
+            _name: name,
         })
     }
+}
+
+/// The refusal while another run holds the lock of `path`.
+fn held(path: &Path) -> std::io::Error {
+    std::io::Error::new(
+        std::io::ErrorKind::WouldBlock,
+        format!(
+            "{} is locked: another tbacd runs with this configuration",
+            path.display()
+        ),
+    )
 }
 
 /// `file` locked exclusively, without waiting: `WouldBlock` naming `path`
@@ -190,25 +228,22 @@ impl RunLock {
 fn lock(file: File, path: &Path) -> std::io::Result<Flock<File>> {
     Flock::lock(file, FlockArg::LockExclusiveNonblock).map_err(|(_, e)| {
         if e == nix::errno::Errno::EWOULDBLOCK {
-            std::io::Error::new(
-                std::io::ErrorKind::WouldBlock,
-                format!(
-                    "{} is locked: another tbacd runs with this configuration",
-                    path.display()
-                ),
-            )
+            held(path)
         } else {
             e.into()
         }
     })
 }
 
-/// The configuration's canonical path (as given if it cannot be resolved).
-pub fn canonical(config: &Path) -> PathBuf {
-    std::fs::canonicalize(config).unwrap_or_else(|_| config.to_owned())
+/// The configuration's absolute path, symbolic links not resolved (as
+/// given if it cannot be made absolute): the name the unit gives it is the
+/// daemon's, whatever file a link points at (a deployment that switches
+/// the link to a new release is the same daemon, with the same history).
+pub fn absolute(config: &Path) -> PathBuf {
+    std::path::absolute(config).unwrap_or_else(|_| config.to_owned())
 }
 
-/// A file name for the canonical `config`: its path with `/` as `-` and
+/// A file name for the absolute `config`: its path with `/` as `-` and
 /// every byte but ASCII letters, digits, `.` and `_` as `%XX` (so two
 /// paths never share a name): `/etc/tbac/left/tbacd.toml` is
 /// `etc-tbac-left-tbacd.toml`.
@@ -239,7 +274,7 @@ pub struct StateFile {
 
 impl StateFile {
     /// The file for configuration `config` in `dir`: `<dir>/<key>.state`,
-    /// the key made of the configuration's canonical path, so that daemons
+    /// the key made of the configuration's absolute path, so that daemons
     /// sharing a directory (one per interface, `tbacd@.service`, or one
     /// configuration name in several directories) keep apart. Reads how
     /// the previous run ended (from `<stem>.state` as earlier versions
@@ -247,7 +282,7 @@ impl StateFile {
     /// [`StateFile::begin`].
     pub fn open(dir: &Path, config: &Path) -> std::io::Result<(StateFile, Previous)> {
         std::fs::create_dir_all(dir)?;
-        let config = canonical(config);
+        let config = absolute(config);
         let key = key(&config);
         let path = dir.join(format!("{key}.state"));
         let lock_path = dir.join(format!("{key}.lock"));
@@ -401,8 +436,13 @@ mod tests {
     #[test]
     fn an_unreadable_file_or_no_directory_latches() {
         let dir = tempfile::tempdir().unwrap();
-        std::fs::write(dir.path().join("x.toml.state"), "pid = \"half a wr").unwrap();
-        let (_, prev) = start(dir.path(), Path::new("x.toml"), "t").unwrap();
+        let cfg = Path::new("/etc/tbac/x.toml");
+        std::fs::write(
+            dir.path().join(format!("{}.state", key(cfg))),
+            "pid = \"half a wr",
+        )
+        .unwrap();
+        let (_, prev) = start(dir.path(), cfg, "t").unwrap();
         assert!(matches!(prev, Previous::Unreadable(_)), "{prev:?}");
         assert_eq!(
             start_latch(StartPolicy::OnReset, Some(&prev)),
@@ -446,7 +486,7 @@ mod keyed {
         // Left's restart finds its own crash, not right's clean stop.
         let (_, prev) = StateFile::open(&state, &left).unwrap();
         assert!(
-            matches!(&prev, Previous::Unclean(s) if s.config == canonical(&left)),
+            matches!(&prev, Previous::Unclean(s) if s.config == absolute(&left)),
             "{prev:?}"
         );
         assert_eq!(
@@ -465,6 +505,33 @@ mod keyed {
         assert_eq!(
             start_latch(StartPolicy::OnReset, Some(&prev)),
             Some(StartLatch::Unknown)
+        );
+    }
+
+    /// Review: the configuration the unit names is a symbolic link (NixOS's
+    /// /etc, a deployment that switches releases) and is pointed at a new
+    /// file after a crash: the restart is the same daemon, and finds its
+    /// crash, not "no history" (under `on_reset`: enabled).
+    #[test]
+    fn a_configuration_link_pointed_elsewhere_keeps_its_history() {
+        let dir = tempfile::tempdir().unwrap();
+        let state = dir.path().join("state");
+        let (v1, v2) = (dir.path().join("v1.toml"), dir.path().join("v2.toml"));
+        for v in [&v1, &v2] {
+            std::fs::write(v, "").unwrap();
+        }
+        let link = dir.path().join("tbacd.toml");
+        std::os::unix::fs::symlink(&v1, &link).unwrap();
+        let (mut f, _) = StateFile::open(&state, &link).unwrap();
+        f.begin("t0").unwrap();
+        drop(f);
+        std::fs::remove_file(&link).unwrap();
+        std::os::unix::fs::symlink(&v2, &link).unwrap();
+        let (_, prev) = StateFile::open(&state, &link).unwrap();
+        assert!(matches!(prev, Previous::Unclean(_)), "{prev:?}");
+        assert_eq!(
+            start_latch(StartPolicy::OnReset, Some(&prev)),
+            Some(StartLatch::UncleanEnd)
         );
     }
 
@@ -493,6 +560,26 @@ mod keyed {
         let cfg = dir.path().join("a.toml");
         std::fs::write(&cfg, "").unwrap();
         let held = RunLock::take(&cfg).unwrap();
+        let second = RunLock::take(&cfg).unwrap_err();
+        assert_eq!(second.kind(), std::io::ErrorKind::WouldBlock);
+        assert!(second.to_string().contains("a.toml"), "{second}");
+        drop(held);
+        assert!(RunLock::take(&cfg).is_ok());
+    }
+
+    /// Review: an editor that saves by writing a new file and renaming it
+    /// over the old (a new inode), then a dry run by hand of the edited
+    /// file beside the service, without a state directory (no
+    /// `$STATE_DIRECTORY` by hand): still refused.
+    #[test]
+    fn the_run_lock_holds_when_an_editor_replaces_the_file() {
+        let dir = tempfile::tempdir().unwrap();
+        let cfg = dir.path().join("a.toml");
+        std::fs::write(&cfg, "").unwrap();
+        let held = RunLock::take(&cfg).unwrap();
+        let new = dir.path().join("a.toml~");
+        std::fs::write(&new, "# edited").unwrap();
+        std::fs::rename(&new, &cfg).unwrap();
         let second = RunLock::take(&cfg).unwrap_err();
         assert_eq!(second.kind(), std::io::ErrorKind::WouldBlock);
         assert!(second.to_string().contains("a.toml"), "{second}");
