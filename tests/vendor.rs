@@ -341,9 +341,11 @@ fn a_failed_start_on_a_silent_bus_sends_zero_torque_and_idles_the_axis() {
     );
 }
 
-/// Issue 20, item 11: a dry run sends none of the start's frames (no
-/// at_start, no tare), and while another run holds the configuration's
-/// lock (no state directory here) it is refused before it sends anything.
+/// Issue 20, item 11: a dry run sends none of the frames that act on a
+/// device (at_start, tare, and on the silent bus's fault and the stop,
+/// on_fault and at_stop: an axis another run drives is not idled), and
+/// while another run holds the configuration's lock (no state directory
+/// here) it is refused before it sends anything.
 #[test]
 fn a_dry_run_sends_no_start_frames_and_is_refused_beside_a_running_one() {
     let dir = tempfile::tempdir().unwrap();
@@ -352,13 +354,17 @@ fn a_dry_run_sends_no_start_frames_and_is_refused_beside_a_running_one() {
     let start_frames: Vec<Frame> = [&j.drive_device, &j.sensor_device]
         .iter()
         .flat_map(|d| {
-            d.commands
-                .at_start
+            let c = &d.commands;
+            c.at_start
                 .iter()
-                .map(|s| s.command.frame)
-                .chain(d.commands.tare.iter().map(|t| t.frame))
+                .map(|s| &s.command)
+                .chain(&c.tare)
+                .chain(&c.on_fault)
+                .chain(&c.at_stop)
+                .map(|c| c.frame)
         })
         .collect();
+    assert!(!j.drive_device.commands.at_stop.is_empty());
     assert!(!start_frames.is_empty());
     let (result, sent) = run_silent(&cfg, true, Duration::from_millis(300));
     result.unwrap();

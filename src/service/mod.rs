@@ -471,15 +471,55 @@ fn zero_frames(config: &DaemonConfig) -> Result<Vec<Frame>, ServiceError> {
         .collect()
 }
 
-/// The bus, minus torque commands: `--dry-run`.
+/// The bus, minus every frame that acts on a device: `--dry-run`. Torque
+/// commands (a CiA 402 drive's RPDO, a streaming drive's command) and
+/// the devices' `at_start`, `at_stop`, `on_fault` and `tare` frames are
+/// dropped; what goes out is what the loop needs to read its inputs (the
+/// `each_cycle` requests, SYNC) and tbac's own status and telemetry. A
+/// tare would make the force on the sensor its zero, a stop frame would
+/// idle an axis another run drives: neither is a dry run's to send.
 struct DryRun<B> {
     inner: B,
     torque_ids: Vec<FrameId>,
+    device_frames: Vec<Frame>,
+}
+
+impl<B: Bus> DryRun<B> {
+    fn new(inner: B, config: &DaemonConfig) -> Self {
+        let torque_ids = config
+            .joints
+            .iter()
+            .map(|j| match &j.drive {
+                Some(d) => d.setup.node.rpdo(d.setup.rpdo),
+                None => j.layouts.torque.msg.id,
+            })
+            .collect();
+        let device_frames = config
+            .joints
+            .iter()
+            .flat_map(|j| [&j.drive_device, &j.sensor_device])
+            .flat_map(|d| {
+                let c = &d.commands;
+                c.at_start
+                    .iter()
+                    .map(|s| &s.command)
+                    .chain(&c.at_stop)
+                    .chain(&c.on_fault)
+                    .chain(&c.tare)
+                    .map(|c| c.frame)
+            })
+            .collect();
+        Self {
+            inner,
+            torque_ids,
+            device_frames,
+        }
+    }
 }
 
 impl<B: Bus> Bus for DryRun<B> {
     fn send(&mut self, frame: &Frame) -> Result<(), BusError> {
-        if self.torque_ids.contains(&frame.id) {
+        if self.torque_ids.contains(&frame.id) || self.device_frames.contains(frame) {
             return Ok(());
         }
         self.inner.send(frame)
@@ -1122,17 +1162,7 @@ fn run_loop<B: Bus>(
         })
         .collect();
     let bus: Box<dyn Bus> = if dry_run {
-        Box::new(DryRun {
-            inner: bus,
-            torque_ids: c
-                .joints
-                .iter()
-                .map(|j| match &j.drive {
-                    Some(d) => d.setup.node.rpdo(d.setup.rpdo),
-                    None => j.layouts.torque.msg.id,
-                })
-                .collect(),
-        })
+        Box::new(DryRun::new(bus, c))
     } else {
         Box::new(bus)
     };
