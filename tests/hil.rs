@@ -305,12 +305,14 @@ fn garbage_short_and_replayed_frames_fault_at_once_are_counted_and_never_acted_o
     // before any value is read). Not every repeat is counted: after more
     // than max_delta_counter idle cycles (a slow VM) a copy that comes
     // late may start a new-sequence candidate, neither used nor counted
-    // as refused; never more than were sent.
+    // as refused; never more than were sent. How many depends on the
+    // VM's speed: 2485 to 3638 of 4000 in one session's runs, the fewest
+    // on a machine also building; at least half were counted in each.
     let (counter, length, crc) = (stat(d, "counter"), stat(d, "length"), stat(d, "crc"));
     eprintln!("refused: counter {counter}, length {length}, crc {crc}");
     assert_eq!((length, crc), (short, garbage), "{}", log(d, "tbacd"));
     assert!(
-        counter <= replayed && counter >= replayed * 3 / 4,
+        counter <= replayed && counter >= replayed / 2,
         "{counter} repeats refused of {replayed}: {}",
         log(d, "tbacd")
     );

@@ -185,6 +185,36 @@ fn run(
     seen
 }
 
+/// A configuration whose telemetry goes to a FIFO whose reader never
+/// reads (a stalled disk), all but full before the run, so that the
+/// service thread blocks in its first writes; and that reader
+/// (non-blocking: dropping it makes the writes fail, EPIPE).
+fn stalled_telemetry(dir: &Path, start: &str) -> ((PathBuf, DaemonConfig), std::fs::File) {
+    use std::io::Write;
+    use std::os::unix::fs::OpenOptionsExt;
+    let fifo = dir.join("telemetry.csv");
+    let made = std::process::Command::new("mkfifo")
+        .arg(&fifo)
+        .status()
+        .unwrap();
+    assert!(made.success());
+    let (path, mut cfg) = config(dir, start);
+    // A row every cycle: the pipe (64 KiB) is full within a second.
+    cfg.telemetry_decimation = 1;
+    let open = |write: bool| {
+        std::fs::OpenOptions::new()
+            .read(!write)
+            .write(write)
+            .custom_flags(nix::fcntl::OFlag::O_NONBLOCK.bits())
+            .open(&fifo)
+            .unwrap()
+    };
+    // The reader first: a non-blocking writer needs one to open.
+    let reader = open(false);
+    open(true).write_all(&[b'#'; 60 * 1024]).unwrap();
+    ((path, cfg), reader)
+}
+
 /// [`run`], the loop panicking at `panic_at` if given; what the service
 /// returned.
 fn run_with(
@@ -828,36 +858,9 @@ fn a_stop_before_the_loop_exists_enables_nothing() {
 /// `the_watchdog_stops_while_the_loop_hangs_and_comes_back_with_it`.)
 #[test]
 fn a_stalled_telemetry_writer_holds_up_neither_the_watchdog_nor_the_stop() {
-    use std::os::unix::fs::OpenOptionsExt;
     let dir = tempfile::tempdir().unwrap();
-    let fifo = dir.path().join("telemetry.csv");
-    let made = std::process::Command::new("mkfifo")
-        .arg(&fifo)
-        .status()
-        .unwrap();
-    assert!(made.success());
-    let (path, mut cfg) = config(dir.path(), "enabled");
-    // A row every cycle: the pipe (64 KiB) is full within a second.
-    cfg.telemetry_decimation = 1;
-    let cfg = (path, cfg);
-    let mut reader = Some(
-        std::fs::OpenOptions::new()
-            .read(true)
-            .custom_flags(nix::fcntl::OFlag::O_NONBLOCK.bits())
-            .open(&fifo)
-            .unwrap(),
-    );
-    // The pipe all but full before the run: the writer blocks from its
-    // first rows on.
-    {
-        use std::io::Write;
-        let mut w = std::fs::OpenOptions::new()
-            .write(true)
-            .custom_flags(nix::fcntl::OFlag::O_NONBLOCK.bits())
-            .open(&fifo)
-            .unwrap();
-        w.write_all(&[b'#'; 60 * 1024]).unwrap();
-    }
+    let (cfg, reader) = stalled_telemetry(dir.path(), "enabled");
+    let mut reader = Some(reader);
     let gone_at = Duration::from_millis(1800);
     let (seen, result) = run_with(
         &cfg,
@@ -984,33 +987,9 @@ fn a_panic_of_the_service_thread_stops_the_loop_on_its_way_out() {
 /// that way out sends no zero torque).
 #[test]
 fn a_stop_while_the_service_thread_is_blocked_stops_the_loop() {
-    use std::os::unix::fs::OpenOptionsExt;
     let dir = tempfile::tempdir().unwrap();
-    let fifo = dir.path().join("telemetry.csv");
-    let made = std::process::Command::new("mkfifo")
-        .arg(&fifo)
-        .status()
-        .unwrap();
-    assert!(made.success());
-    let (path, mut cfg) = config(dir.path(), "enabled");
-    cfg.telemetry_decimation = 1;
-    let cfg = (path, cfg);
-    let mut reader = Some(
-        std::fs::OpenOptions::new()
-            .read(true)
-            .custom_flags(nix::fcntl::OFlag::O_NONBLOCK.bits())
-            .open(&fifo)
-            .unwrap(),
-    );
-    {
-        use std::io::Write;
-        let mut w = std::fs::OpenOptions::new()
-            .write(true)
-            .custom_flags(nix::fcntl::OFlag::O_NONBLOCK.bits())
-            .open(&fifo)
-            .unwrap();
-        w.write_all(&[b'#'; 60 * 1024]).unwrap();
-    }
+    let (cfg, reader) = stalled_telemetry(dir.path(), "enabled");
+    let mut reader = Some(reader);
     let ms = Duration::from_millis;
     let (stop_at, gone_at) = (ms(800), ms(1800));
     let (seen, _) = run_with(
@@ -1070,32 +1049,9 @@ fn a_reset_asked_before_the_loop_exists_is_not_applied_later() {
 #[test]
 fn a_reset_while_the_service_thread_is_blocked_is_weighed_when_asked() {
     use std::io::Read;
-    use std::os::unix::fs::OpenOptionsExt;
     let dir = tempfile::tempdir().unwrap();
-    let fifo = dir.path().join("telemetry.csv");
-    let made = std::process::Command::new("mkfifo")
-        .arg(&fifo)
-        .status()
-        .unwrap();
-    assert!(made.success());
     // Latched from the start: on_reset without a state directory.
-    let (path, mut cfg) = config(dir.path(), "on_reset");
-    cfg.telemetry_decimation = 1;
-    let cfg = (path, cfg);
-    let mut reader = std::fs::OpenOptions::new()
-        .read(true)
-        .custom_flags(nix::fcntl::OFlag::O_NONBLOCK.bits())
-        .open(&fifo)
-        .unwrap();
-    {
-        use std::io::Write;
-        let mut w = std::fs::OpenOptions::new()
-            .write(true)
-            .custom_flags(nix::fcntl::OFlag::O_NONBLOCK.bits())
-            .open(&fifo)
-            .unwrap();
-        w.write_all(&[b'#'; 60 * 1024]).unwrap();
-    }
+    let (cfg, mut reader) = stalled_telemetry(dir.path(), "on_reset");
     let ms = Duration::from_millis;
     let (reset_at, back_at) = (ms(600), ms(1500));
     let mut asked = false;

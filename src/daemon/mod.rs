@@ -113,6 +113,15 @@ impl Refusals {
     }
 }
 
+/// The longest a sample may have waited in the socket before the loop
+/// read it, as the bound on the kernel's times allows for it [s]
+/// ([`Received::speed_s`]): a loop held up on a loaded machine reads a
+/// sample late, and the next one promptly; without it the time between
+/// them would be cut short and a true motion read as too fast (seen in
+/// a qemu VM: 0.5 rad/s read as 4 rad/s). A jump over a wall-clock step
+/// is still taken over at most this more than the periods between.
+const QUEUED_MAX_S: f64 = 0.1;
+
 /// When a sample came: the kernel's receive time (`SO_TIMESTAMPNS`, if
 /// the bus says) and the loop's tick count then. The kernel's times are
 /// CLOCK_REALTIME, which NTP or a hand may step either way at any moment,
@@ -141,8 +150,11 @@ impl Received {
     /// longer than the periods between the cycles that took them could
     /// hold (each came within the period before its cycle, and a cycle
     /// may run up to a period late without the runner skipping a tick),
-    /// so that a wall clock stepped forward (an NTP step of 10 s) cannot
-    /// make a jump look slow; `None` when neither time is known.
+    /// plus [`QUEUED_MAX_S`] (the earlier sample may have waited in the
+    /// socket before the loop read it), so that a wall clock stepped
+    /// forward (an NTP step of 10 s) cannot make a jump look slow: the
+    /// pair of samples that straddles the step is taken over at most
+    /// that; `None` when neither time is known.
     fn speed_s(&self, next: &Received, counter_s: Option<f64>, period_s: f64) -> Option<f64> {
         let by_kernel = self.kernel_s(next.at);
         let since = match (by_kernel, counter_s) {
@@ -150,7 +162,7 @@ impl Received {
             (k, c) => k.or(c)?,
         };
         let periods = next.tick.saturating_sub(self.tick).saturating_add(2);
-        Some(since.min(periods as f64 * period_s))
+        Some(since.min(periods as f64 * period_s + QUEUED_MAX_S))
     }
 
     /// Its age at period `tick`, when the runner's clock says `now` [s]:
@@ -1304,8 +1316,9 @@ mod tests {
             samples_at(&mut j, 1.5, 2, Some(t0 + later));
             let out = j.cycle(1, Some(t0 + later), false, None, true).unwrap();
             assert!(
-                // 1.5 rad over at most 3 periods (one late cycle allowed).
-                matches!(j.monitor().fault(), Some(Fault::VelocityLimit(v)) if v >= 500.0),
+                // 1.5 rad over at most 3 periods and the time a sample
+                // may have queued (QUEUED_MAX_S): over 14 rad/s.
+                matches!(j.monitor().fault(), Some(Fault::VelocityLimit(v)) if v >= 14.0),
                 "{later:?}: {:?}",
                 j.monitor().fault()
             );
@@ -1324,18 +1337,22 @@ mod tests {
 
     #[test]
     fn a_late_timer_loop_does_not_read_a_true_motion_as_too_fast() {
-        // The loop woke 19 periods late and skipped them: the encoder
-        // moved 0.02 rad at 1 rad/s meanwhile (counter + 20, 20 ms on the
-        // kernel's clock). Bounded by the cycles alone (2 + 1 of them)
-        // that would read 6.7 rad/s, over velocity_max = 4.
+        // The loop woke 199 periods late and skipped them: the encoder
+        // moved 0.2 rad at 1 rad/s meanwhile (a slow simulator: its
+        // counter + 1, 200 ms on the kernel's clock). Bounded by the
+        // cycles alone (2 + 1 of them, and QUEUED_MAX_S) that would read
+        // 1.9 rad/s, over velocity_max = 1.5.
         let t0 = SystemTime::UNIX_EPOCH + std::time::Duration::from_secs(1_700_000_000);
-        for skipped in [19, 0] {
+        for skipped in [199, 0] {
             let mut j = joint();
+            let mut limits = *j.monitor().limits();
+            limits.velocity_max = 1.5;
+            j.monitor = Monitor::new(limits, j.period_s);
             samples_at(&mut j, 0.0, 1, Some(t0));
             j.cycle(0, Some(t0), false, None, true).unwrap();
             j.skipped(skipped);
-            let later = t0 + std::time::Duration::from_millis(20);
-            samples_at(&mut j, 0.02, 21, Some(later));
+            let later = t0 + std::time::Duration::from_millis(200);
+            samples_at(&mut j, 0.2, 2, Some(later));
             j.cycle(1, Some(later), true, None, true).unwrap();
             let fault = j.monitor().fault();
             if skipped > 0 {

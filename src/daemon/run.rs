@@ -1228,6 +1228,29 @@ mod tests {
 
     /// config/vcan.toml's joint twice, the second's frames 0x20 above the
     /// first's, reset frames heard: the two joints and their loops.
+    /// One cycle of a two-joint arm, both joints' samples numbered `k`,
+    /// joint 1 at `qb` [rad] (joint 0 at 0), SIGUSR1 asked or not: the
+    /// joints' states and the loop's events after it.
+    fn arm_cycle(
+        l: &mut BusLoop<'_, Scripted>,
+        layouts: [&Layouts; 2],
+        (k, qb): (u64, f64),
+        reset: bool,
+        control: &Control,
+    ) -> (Vec<DaemonState>, Vec<LoopEvent>) {
+        for (j, (layouts, q)) in layouts.into_iter().zip([0.0, qb]).enumerate() {
+            for f in [force(layouts, k, 0.0), encoder(layouts, k, q)] {
+                l.joints[j].accept(&f.unwrap(), None).unwrap();
+            }
+        }
+        control.reset.store(reset, Ordering::Release);
+        l.cycle_from(None, false, u64::MAX, false, control, None)
+            .unwrap();
+        let events: Vec<LoopEvent> = std::iter::from_fn(|| control.events.pop()).collect();
+        let states: Vec<DaemonState> = l.joints.iter().map(|j| j.monitor().state()).collect();
+        (states, events)
+    }
+
     fn two_joints() -> (Joint, Joint, Vec<JointLoop>) {
         let root = Path::new(env!("CARGO_MANIFEST_DIR"));
         let text = std::fs::read_to_string(root.join("config/vcan.toml"))
@@ -1371,17 +1394,7 @@ mod tests {
         let mut k = 0u64;
         let mut cycle = |l: &mut BusLoop<'_, Scripted>, qb: f64, reset: bool| {
             k += 1;
-            for (j, layouts, q) in [(0, a.layouts, 0.0), (1, b.layouts, qb)] {
-                for f in [force(&layouts, k, 0.0), encoder(&layouts, k, q)] {
-                    l.joints[j].accept(&f.unwrap(), None).unwrap();
-                }
-            }
-            control.reset.store(reset, Ordering::Release);
-            l.cycle_from(None, false, u64::MAX, false, &control, None)
-                .unwrap();
-            let events: Vec<LoopEvent> = std::iter::from_fn(|| control.events.pop()).collect();
-            let states: Vec<DaemonState> = l.joints.iter().map(|j| j.monitor().state()).collect();
-            (states, events)
+            arm_cycle(l, [&a.layouts, &b.layouts], (k, qb), reset, &control)
         };
         for _ in 0..3 {
             cycle(&mut l, 0.0, false);
@@ -1442,17 +1455,7 @@ mod tests {
         let mut k = 0u64;
         let mut cycle = |l: &mut BusLoop<'_, Scripted>, qb: f64, reset: bool| {
             k += 1;
-            for (j, layouts, q) in [(0, a.layouts, 0.0), (1, b.layouts, qb)] {
-                for f in [force(&layouts, k, 0.0), encoder(&layouts, k, q)] {
-                    l.joints[j].accept(&f.unwrap(), None).unwrap();
-                }
-            }
-            control.reset.store(reset, Ordering::Release);
-            l.cycle_from(None, false, u64::MAX, false, &control, None)
-                .unwrap();
-            let events: Vec<LoopEvent> = std::iter::from_fn(|| control.events.pop()).collect();
-            let states: Vec<DaemonState> = l.joints.iter().map(|j| j.monitor().state()).collect();
-            (states, events)
+            arm_cycle(l, [&a.layouts, &b.layouts], (k, qb), reset, &control)
         };
         for _ in 0..3 {
             cycle(&mut l, 0.0, false);
