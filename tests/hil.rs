@@ -770,6 +770,11 @@ fn a_fault_stays_latched_through_sigkill_and_restart_until_a_healthy_reset() {
     // daemon, and the test's own reading of the bus may lag by seconds);
     // a hand on the sensor from 24 s (a CI run whose VM lagged by more
     // than a second asked for the reset with the hand on already, at 21 s).
+    // The hand pushes 0.5 Nm: the proxy (0.2 kg m^2, 0.2 Nm s/rad, 0.2 Nm
+    // friction) runs at most (0.5 - 0.2) / 0.2 = 1.5 rad/s and 1.7 rad in
+    // its 2 s, inside the joint's 2.5 rad and 4 rad/s. (With 1 Nm it ran
+    // to 4 rad/s and 4.5 rad: the monitor faulted the joint at its limit
+    // when the VM let the run go on for the whole 2 s.)
     let dir = tempfile::tempdir().unwrap();
     let d = dir.path();
     let cfg_path = config(d, Variant::CPABC, "frame", WIDE);
@@ -780,7 +785,7 @@ fn a_fault_stays_latched_through_sigkill_and_restart_until_a_healthy_reset() {
         &scen,
         "duration_s = 26.0\n[plant]\ninertia = 3.2\ndamping = 2.0\n\
          [[sensor_fault]]\nkind = \"saturate\"\nstart_s = 1.0\nend_s = 20.0\nvalue = 30.0\n\
-         [[sensor_force]]\nstart_s = 24.0\nend_s = 26.0\nvalue = 1.0\nrise_s = 0.2\n",
+         [[sensor_force]]\nstart_s = 24.0\nend_s = 26.0\nvalue = 0.5\nrise_s = 0.2\n",
     )
     .unwrap();
     let over = AtomicBool::new(false);
