@@ -176,9 +176,15 @@ fn experiment_i_through_an_odrive_and_a_net_ft_follows_the_offline_run() {
         (ours[2].0, &ours[2].1[..]),
         (0x007, &[8, 0, 0, 0, 0, 0, 0, 0][..])
     );
-    assert_eq!((ours[3].0, &ours[3].1[..]), (0x200, &[4][..]), "the bias");
-    assert!(ours[4].0 == 0x009 && ours[4].2, "the RTR: {:?}", ours[4]);
-    assert_eq!((ours[5].0, &ours[5].1[..]), (0x200, &[2][..]));
+    // The start's tare asks for a sample once and weighs it first.
+    assert_eq!(
+        (ours[3].0, &ours[3].1[..]),
+        (0x200, &[2][..]),
+        "the start's sample request"
+    );
+    assert_eq!((ours[4].0, &ours[4].1[..]), (0x200, &[4][..]), "the bias");
+    assert!(ours[5].0 == 0x009 && ours[5].2, "the RTR: {:?}", ours[5]);
+    assert_eq!((ours[6].0, &ours[6].1[..]), (0x200, &[2][..]));
     let torques: Vec<f32> = ours
         .iter()
         .filter(|f| f.0 == 0x00E)
@@ -245,9 +251,15 @@ fn an_axis_that_never_reaches_closed_loop_stops_the_start_naming_the_reply() {
             && text.contains(", Axis_State = 1\n"),
         "{text}"
     );
+    // The failed start stands the axis down: zero torque, never another.
+    let torques: Vec<f32> = dumped(d)
+        .iter()
+        .filter(|f| f.0 == 0x00E)
+        .map(|f| f32::from_le_bytes([f.1[0], f.1[1], f.1[2], f.1[3]]))
+        .collect();
     assert!(
-        dumped(d).iter().all(|f| f.0 != 0x00E),
-        "a torque frame went out"
+        !torques.is_empty() && torques.iter().all(|&t| t == 0.0),
+        "torque frames: {torques:?}"
     );
 }
 

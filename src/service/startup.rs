@@ -37,8 +37,12 @@ const WAIT_MAX: Duration = Duration::from_millis(50);
 /// `safety.tare_force_max` [s].
 pub const TARE_WAIT: Duration = Duration::from_secs(1);
 
-/// How often the sensor is asked for a sample (its `each_cycle` frames)
-/// while a tare at start awaits one.
+/// How often SYNC goes out while a tare at start awaits a sample (a
+/// sensor that samples on SYNC). The sensor's `each_cycle` request goes
+/// out once: a device owes one answer per request, and the loop refuses
+/// an answer to no request of its own, so answers to several requests
+/// asked here, coming after the one taken, would fault the joint at its
+/// first cycle (seen on vcan: asked every 10 ms, answered after 20 ms).
 const TARE_ASK_EVERY: Duration = Duration::from_millis(10);
 
 /// The most frames dropped from the receive queue before a tare's wait
@@ -371,7 +375,7 @@ fn start_devices<B: Bus>(
 
 /// Awaits, within [`TARE_WAIT`], a force sample of joint `j`'s sensor
 /// received from now on (asking for one with the sensor's `each_cycle`
-/// frames, if it has any, and `sync`, if given), its status without a
+/// frames once, if it has any, and `sync`, if given), its status without a
 /// fault bit
 /// (`sensor.status_fault`), that [`tare_force`] allows; the refusal, naming
 /// the joint and the last force seen, if none comes.
@@ -424,8 +428,10 @@ fn await_tare_force<B: Bus>(
             });
         }
         if asked.is_none_or(|t| now().saturating_duration_since(t) >= TARE_ASK_EVERY) {
-            for c in &j.sensor_device.commands.each_cycle {
-                bus.send(&c.frame).map_err(bus_error)?;
+            if asked.is_none() {
+                for c in &j.sensor_device.commands.each_cycle {
+                    bus.send(&c.frame).map_err(bus_error)?;
+                }
             }
             if let Some(s) = sync {
                 bus.send(&s.frame()).map_err(bus_error)?;
